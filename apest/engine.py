@@ -9,6 +9,9 @@ gives the estimates the live daemon gave.
 
 from __future__ import annotations
 
+import numpy as np
+import numpy.typing as npt
+
 from apest.codec import InputDecoder, OutputEncoder
 from apest.config import Config, ConfigError
 from apest.core.estimator import Estimator
@@ -24,6 +27,7 @@ STATUS_GROUPS: tuple[tuple[int, tuple[str, ...]], ...] = (
 )
 
 Published = tuple[int, bytes]
+FloatArray = npt.NDArray[np.float64]
 
 
 class Engine:
@@ -68,6 +72,26 @@ class Engine:
         if k % self._every_status == 0:
             frames.append(self.status_frame(t))
         return events, frames
+
+    def tick_many(
+        self, t: FloatArray, values: FloatArray, times: FloatArray
+    ) -> tuple[list[tuple[int, list[EventResult]]], int]:
+        """:meth:`tick` at each ``t[i]`` with the store at ``values[i]``, ``times[i]``
+        (:meth:`Estimator.tick_many`): the events by row, and how many frames the
+        ticks publish (their contents are not built: the bulk replay only counts)."""
+        if not len(t):
+            return [], 0
+        if self.t_start is None:
+            self.t_start = float(t[0])
+        k0 = self.estimator.ticks
+        events = self.estimator.tick_many(t, values, times)
+        k1 = self.estimator.ticks
+
+        def multiples(every: int) -> int:
+            return k1 // every - k0 // every
+
+        n_wheels = len(self.estimator.wheels)
+        return events, n_wheels * multiples(self._every_estimate) + multiples(self._every_status)
 
     def estimate_frames(self) -> list[Published]:
         enc = self.encoder

@@ -173,12 +173,10 @@ class _Filler:
                 out[where[ext_ids == can_id]] = index[id(dec)]
         return out
 
-    def fill(self, chunk: Chunk, bounds: list[int]) -> tuple[list[float], list[float], list[int]]:
-        """Per tick: the store's values, its times, and the counters, as flat lists.
-
-        Flat lists, sliced per tick: a list per row would be as many GC-tracked
-        objects, and the collections they trigger cost more than the fill itself.
-        """
+    def fill(
+        self, chunk: Chunk, bounds: list[int]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+        """Per tick (row): the store's values, its times, and the decoder's counters."""
         n = len(chunk)
         msg = self._message_of(chunk)
         lengths = np.array([d.length for d in self.messages] + [0], dtype=np.int64)
@@ -221,7 +219,7 @@ class _Filler:
         np.cumsum(flags, axis=0, out=cum[1:])
         cum[1:] += self.counters
         self.counters = cum[-1].copy()
-        return vals.ravel().tolist(), times.ravel().tolist(), cum[b].ravel().tolist()
+        return vals, times, cum[b]
 
     def finish(self, engine: Engine) -> None:
         """Leave the store, counters and seen-counts as the streaming replay would."""
@@ -308,6 +306,19 @@ def replay_with(
     set_counters = filler.set_counters
     width, n_counters = len(store_values), len(_COUNTERS)
     run_tick = tick_runner(engine, result, out, channel, on_event)
+    # blocks of ticks at once, unless frames are written (their contents are per tick)
+    bulk = out is None and engine.estimator.bulk_ok
+
+    def run_block(
+        at: NDArray[np.float64], vals: NDArray[np.float64], times: NDArray[np.float64]
+    ) -> None:
+        found, published = engine.tick_many(at, vals, times)
+        result.published += published
+        for _, evs in found:
+            result.events.extend(evs)
+            if on_event is not None:
+                for e in evs:
+                    on_event(e)
 
     clock = time.perf_counter
     spent = {"parse": 0.0, "decode_fill": 0.0, "ticks": 0.0}
@@ -335,12 +346,19 @@ def replay_with(
             vals, times, counts = filler.fill(chunk, bounds)
             c2 = clock()
             spent["decode_fill"] += c2 - c1
-            for i, at in enumerate(ticks):
-                o = i * width
-                store_values[:] = vals[o : o + width]
-                store_times[:] = times[o : o + width]
-                set_counters(counts[i * n_counters : (i + 1) * n_counters])
-                run_tick(at)
+            if bulk:
+                run_block(np.asarray(ticks), vals, times)
+            else:
+                # flat lists sliced per tick: a list per row would be as many GC-tracked
+                # objects, and the collections they trigger cost more than the fill
+                flat_v, flat_t = vals.ravel().tolist(), times.ravel().tolist()
+                flat_c = counts.ravel().tolist()
+                for i, at in enumerate(ticks):
+                    o = i * width
+                    store_values[:] = flat_v[o : o + width]
+                    store_times[:] = flat_t[o : o + width]
+                    set_counters(flat_c[i * n_counters : (i + 1) * n_counters])
+                    run_tick(at)
             spent["ticks"] += clock() - c2
             done += chunk_bytes
             bar.update(done)

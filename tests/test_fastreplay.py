@@ -180,6 +180,10 @@ def _check_same(path: Path, tmp: Path, **fast_kw: Any) -> dict[str, Any]:
         b.bad_line_count,
     )
     assert a.bad_lines == b.bad_lines
+    # without frames to write, the core runs in blocks of ticks (Estimator.tick_many)
+    c = fast_replay_log(path, cfg, **fast_kw)
+    assert json.dumps(a.report) == json.dumps(c.report)
+    assert (a.events, a.ticks, a.published) == (c.events, c.ticks, c.published)
     return a.report
 
 

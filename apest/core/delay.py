@@ -32,6 +32,30 @@ class DelayLine(Generic[T]):
         self._buf = [None] * (self.n + 1)
         self._i = 0
 
+    @property
+    def seen(self) -> int:
+        """Values given since the last reset."""
+        return self._i
+
+    def history(self) -> list[T]:
+        """The last ``min(seen, n)`` values given, oldest first (what the next outputs are)."""
+        n1, i = self.n + 1, self._i
+        out: list[T] = []
+        for g in range(max(0, i - self.n), i):
+            x = self._buf[g % n1]
+            assert x is not None
+            out.append(x)
+        return out
+
+    def load(self, tail: list[T], seen: int) -> None:
+        """Be as if ``seen`` values were given, the last of them ``tail`` (oldest first)."""
+        n1 = self.n + 1
+        self._buf = [None] * n1
+        self._i = seen
+        take = tail[len(tail) - min(len(tail), self.n, seen) :]
+        for j, x in enumerate(take):
+            self._buf[(seen - len(take) + j) % n1] = x
+
     def update(self, x: T) -> T | None:
         n1 = self.n + 1
         self._buf[self._i % n1] = x

@@ -16,9 +16,21 @@ Speeds come in km/h (the frame's unit); acceleration goes out in m/s^2. With
 >>> out = [d.update(3.6 * k * 0.01, k * 0.01) for k in range(6)]  # v = (1 m/s^2) t
 >>> [None if a is None else round(a, 9) for a in out]
 [None, None, None, None, 1.0, 1.0]
+
+:meth:`SymmetricDifference.update_many` is the same for a block of samples, bit for bit:
+
+>>> d2 = SymmetricDifference(h=2, dt=0.01)
+>>> k = np.arange(6)
+>>> d2.update_many(3.6 * k * 0.01, k * 0.01).round(9).tolist()
+[nan, nan, nan, nan, 1.0, 1.0]
 """
 
 from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
 
 
 class SymmetricDifference:
@@ -65,4 +77,35 @@ class SymmetricDifference:
         else:
             acc = (v_kmh - self._v[old]) * self._scale
         self.value = acc
+        return acc
+
+    def update_many(self, v_kmh: FloatArray, t: FloatArray) -> FloatArray:
+        """:meth:`update` for each sample in turn, as one array (NaN for None), bit for bit."""
+        m, n, h2 = len(v_kmh), self._n, 2 * self.h
+        i0 = self._i
+        keep = min(i0, n)
+        held = [(i0 - keep + j) % n for j in range(keep)]  # slots of the held samples, oldest first
+        ext_v = np.concatenate([np.array([self._v[s] for s in held]), v_kmh])
+        ext_t = np.concatenate([np.array([self._t[s] for s in held]), t])
+        acc = np.full(m, np.nan)
+        first = max(0, h2 - i0)  # the first new sample with 2h before it
+        if first < m:
+            j = np.arange(keep + first, keep + m)
+            dv = ext_v[j] - ext_v[j - h2]
+            if self._use_t:
+                span = ext_t[j] - ext_t[j - h2]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    acc[first:] = np.where(span > 0.0, dv / (3.6 * span), 0.0)
+            else:
+                acc[first:] = dv * self._scale
+        self._i = i_end = i0 + m
+        last = min(i_end, n)
+        if m:
+            slots = np.arange(i_end - last, i_end) % n
+            buf_v, buf_t = np.array(self._v), np.array(self._t)
+            buf_v[slots] = ext_v[len(ext_v) - last :]
+            buf_t[slots] = ext_t[len(ext_t) - last :]
+            self._v, self._t = buf_v.tolist(), buf_t.tolist()
+            if i_end >= n:
+                self.value = float(acc[-1])
         return acc

@@ -19,17 +19,37 @@ value) or stale counts as violated: a gate that cannot be checked does not pass.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from collections.abc import Generator, Iterable
 
 import numpy as np
+import numpy.typing as npt
 
 from apest.core.event import EventResult
 from apest.core.onset_fit import WheelFit, fit_steps
 from apest.core.params import EstimatorParams
 from apest.core.signals import VEHICLE_INPUTS, SignalStore, wheel_inputs
 from apest.core.wheel import WheelEstimator
+
+#: gate reasons by the codes :meth:`Estimator.tick_many` works with (0: none)
+_REASONS: tuple[str | None, ...] = (
+    None,
+    "missing_inputs",
+    "stale_inputs",
+    "abs_active",
+    "retarder_active",
+    "exhaust_brake_active",
+    "accelerator_pressed",
+    "clutch_closed",
+    "speed_out_of_range",
+    "turning",
+)
+_CODE = {r: i for i, r in enumerate(_REASONS) if r is not None}
+_Job = Generator[None, None, list[WheelFit | None]]
+
+FloatArray = npt.NDArray[np.float64]
 
 _HARD_GATES = (
     ("abs_active", "abs_active"),
@@ -82,7 +102,7 @@ class Estimator:
         self._slope = idx.get("road_slope")
         self._driven = np.array([w.driven for w in params.wheels])
         # a running fit: its steps and the events it will settle, per wheel
-        self._job: Generator[None, None, list[WheelFit | None]] | None = None
+        self._job: _Job | None = None
         self._job_events: list[list[EventResult]] = []
 
     def _input_problem(self, i: int, t: float) -> str | None:
@@ -174,33 +194,53 @@ class Estimator:
         for w in self.wheels:
             if w.pending:
                 w.pending.clear()
-        pending = [ev for evs in taken for ev in evs]
-        o = self.params.onset
-        t_from = min(ev.t_start for ev in pending) - o.pre_s
-        t_to = max(ev.t_end for ev in pending)
+        t_from, t_to = self._fit_span(taken)
         rows = [r for r in self._raw if t_from <= r[0] <= t_to]
+        window = None
+        if rows:
+            window = (
+                np.array([r[0] for r in rows]),
+                np.array([r[1] for r in rows]).T,
+                np.array([r[2] for r in rows]).T,
+                np.array([r[3] for r in rows]),
+                np.array([r[4] for r in rows]),
+            )
+        self._launch(taken, t_from, window, out)
+        if self._job is not None:
+            self._step(out)
+
+    def _fit_span(self, taken: list[list[EventResult]]) -> tuple[float, float]:
+        """The times the fit of these events needs: from ``pre_s`` before the first on."""
+        pending = [ev for evs in taken for ev in evs]
+        t_from = min(ev.t_start for ev in pending) - self.params.onset.pre_s
+        return t_from, max(ev.t_end for ev in pending)
+
+    def _launch(
+        self,
+        taken: list[list[EventResult]],
+        t_from: float,
+        window: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None,
+        out: list[EventResult],
+    ) -> None:
+        """Start the fit of ``taken`` on its window (t, speeds, pressures, torque, slope),
+        or settle them at once if the history no longer reaches back."""
         self._job_events = taken
-        if not rows or rows[0][0] > t_from + 0.5:  # the history no longer reaches back
+        if window is None or window[0][0] > t_from + 0.5:
             lost = WheelFit(math.nan, math.inf, 0.0, 0.0, False, "window_lost")
             self._settle([lost] * len(self.wheels), out)
             return
-        t = np.array([r[0] for r in rows])
-        v = np.array([r[1] for r in rows]).T
-        p = np.array([r[2] for r in rows]).T
-        tq = np.array([r[3] for r in rows])
-        sl = np.array([r[4] for r in rows])
+        t, v, p, tq, sl = window
         self._job = fit_steps(
             t,
             v,
             p,
             p.max(axis=1) > self._thr,
             np.array([w.filter.estimate for w in self.wheels]),
-            o,
+            self.params.onset,
             None if np.isnan(tq).any() else tq,
             self._driven,
             None if np.isnan(sl).any() else sl,
         )
-        self._step(out)
 
     def _step(self, out: list[EventResult]) -> None:
         assert self._job is not None
@@ -215,6 +255,183 @@ class Estimator:
             w.resolve(evs, f, out)
         self._job_events = []
 
+    # -- a block of ticks at once (the fast replay) --------------------------------------
+
+    @property
+    def bulk_ok(self) -> bool:
+        """Whether :meth:`tick_many` serves this configuration (else tick by tick)."""
+        return all(w.bulk_ok for w in self.wheels)
+
+    def tick_many(
+        self, t: FloatArray, values: FloatArray, times: FloatArray
+    ) -> list[tuple[int, list[EventResult]]]:
+        """:meth:`tick` at each ``t[i]`` with the store holding ``values[i]``, ``times[i]``.
+
+        Bit for bit what the ticks one by one give (events, learned state, the state
+        the next tick starts from), but per wheel the samples between events run as
+        arrays. Returns (row, the events of that tick), in the ticks' order. The store
+        is left as it was: the caller sets it.
+        """
+        n_rows = len(t)
+        found: list[tuple[int, int, list[EventResult]]] = []  # (row, order, events)
+        if n_rows == 0:
+            return []
+        hard, soft = self._gate_codes(t, values, times)
+        braking_raw = np.any(values[:, self._press] > self._thr, axis=1)
+        in_event = np.zeros(n_rows + 1, dtype=np.int64)
+        arrivals: list[list[int]] = []
+        for n, wheel in enumerate(self.wheels):
+            arrivals.append([-1] * len(wheel.pending or ()))
+            si, pi = self._speed[n], self._press[n]
+            v, p, tv, tp = values[:, si], values[:, pi], times[:, si], times[:, pi]
+            with np.errstate(invalid="ignore"):
+                fresh = ~(
+                    np.isnan(v) | np.isnan(p) | (t - tv > self._max_age) | (t - tp > self._max_age)
+                )
+                wsoft = self._wheel_soft(n, soft, v, values)
+            edges = np.flatnonzero(np.diff(fresh.astype(np.int8))) + 1
+            bounds = [0, *edges.tolist(), n_rows]
+            for a, b in itertools.pairwise(bounds):
+                if not fresh[a]:
+                    out: list[EventResult] = []
+                    wheel.go_stale(float(t[a]), out)
+                    if out:
+                        found.append((a, n, out))
+                    continue
+                blk = wheel.update_many(
+                    v[a:b], tv[a:b], p[a:b], tp[a:b], hard[a:b], wsoft[a:b],
+                    braking_raw[a:b], _REASONS,
+                )  # fmt: skip
+                found.extend((a + q, n, evs) for q, evs in blk.events)
+                arrivals[n].extend(a + q for q in blk.pending_at)
+                for q0, q1 in blk.spans:
+                    in_event[a + q0] += 1
+                    in_event[a + q1] -= 1
+        if self._fit:
+            busy = np.cumsum(in_event[:n_rows]) > 0
+            found.extend(self._fits_many(t, values, times, busy, arrivals))
+        self.ticks += n_rows
+        found.sort(key=lambda x: (x[0], x[1]))
+        merged: list[tuple[int, list[EventResult]]] = []
+        for row, _, evs in found:
+            if merged and merged[-1][0] == row:
+                merged[-1][1].extend(evs)
+            else:
+                merged.append((row, list(evs)))
+        return merged
+
+    def _problem_codes(
+        self, i: int, t: FloatArray, values: FloatArray, times: FloatArray
+    ) -> npt.NDArray[np.int64]:
+        """Per row: the code of 'missing_inputs' / 'stale_inputs' for input i, else 0."""
+        with np.errstate(invalid="ignore"):
+            codes: npt.NDArray[np.int64] = np.where(
+                np.isnan(values[:, i]),
+                _CODE["missing_inputs"],
+                np.where(t - times[:, i] > self._max_age, _CODE["stale_inputs"], 0),
+            )
+        return codes
+
+    def _gate_codes(
+        self, t: FloatArray, values: FloatArray, times: FloatArray
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """Per row: the hard and the soft gate violated (codes of :data:`_REASONS`), as tick()."""
+        n_rows = len(t)
+        hard = np.zeros(n_rows, dtype=np.int64)
+        for i, reason in reversed(self._hard):  # the first in order wins
+            problem = self._problem_codes(i, t, values, times)
+            code = np.where(problem > 0, problem, np.where(values[:, i] == 1.0, _CODE[reason], 0))
+            hard = np.where(code > 0, code, hard)
+        soft = np.zeros(n_rows, dtype=np.int64)
+        if self._accel is not None:
+            problem = self._problem_codes(self._accel, t, values, times)
+            with np.errstate(invalid="ignore"):
+                pressed = values[:, self._accel] > self._acc_max
+            soft = np.where(
+                problem > 0, problem, np.where(pressed, _CODE["accelerator_pressed"], 0)
+            )
+        if self._clutch is not None:
+            problem = self._problem_codes(self._clutch, t, values, times)
+            closed = values[:, self._clutch] != 1.0
+            clutch = np.where(problem > 0, problem, np.where(closed, _CODE["clutch_closed"], 0))
+            soft = np.where(soft > 0, soft, clutch)
+        return hard, soft
+
+    def _wheel_soft(
+        self, n: int, soft: npt.NDArray[np.int64], v: FloatArray, values: FloatArray
+    ) -> npt.NDArray[np.int64]:
+        """The wheel's soft gate per row: the vehicle's, else speed window, else turning."""
+        out = np.where(~((self._vmin <= v) & (v <= self._vmax)), _CODE["speed_out_of_range"], 0)
+        j = self._partner[n]
+        if j is not None:
+            vp = values[:, self._speed[j]]
+            turning = ~np.isnan(vp) & (np.abs(v - vp) > self._turn * 0.5 * (v + vp))
+            out = np.where(out > 0, out, np.where(turning, _CODE["turning"], 0))
+        return np.where(soft > 0, soft, out)
+
+    def _fits_many(
+        self,
+        t: FloatArray,
+        values: FloatArray,
+        times: FloatArray,
+        busy: npt.NDArray[np.bool_],
+        arrivals: list[list[int]],
+    ) -> list[tuple[int, int, list[EventResult]]]:
+        """The event fits of a block: :meth:`_record`, :meth:`_start_job` and :meth:`_step`
+        as the ticks one by one would run them, each fit computed in one go."""
+        n_rows, n_wheels = len(t), len(self.wheels)
+        hist = _History(self, values, times)
+        found: list[tuple[int, int, list[EventResult]]] = []
+
+        def settle(row: int, fits: list[WheelFit | None]) -> None:
+            out: list[EventResult] = []
+            self._settle(fits, out)
+            if out:
+                found.append((row, n_wheels, out))
+
+        row = 0
+        if self._job is not None:
+            fits, yields = _drain(self._job)
+            if yields >= n_rows:
+                self._job = _replay(fits, yields - n_rows)
+                hist.store(self)
+                return found
+            self._job = None
+            settle(yields, fits)
+            row = yields + 1
+        free = np.flatnonzero(~busy)
+        while True:
+            firsts = [a[0] for a in arrivals if a]
+            if not firsts:
+                break
+            i = int(np.searchsorted(free, max(row, min(firsts), 0)))
+            if i == len(free):
+                break
+            row = int(free[i])
+            taken: list[list[EventResult]] = []
+            for w, a in zip(self.wheels, arrivals, strict=True):
+                cut = sum(1 for x in a if x <= row)
+                pend = w.pending if w.pending is not None else []
+                taken.append(pend[:cut])
+                del pend[:cut], a[:cut]
+            t_from, t_to = self._fit_span(taken)
+            out: list[EventResult] = []
+            self._launch(taken, t_from, hist.window(row, t_from, t_to), out)
+            if self._job is None:  # settled at once
+                if out:
+                    found.append((row, n_wheels, out))
+                row += 1
+                continue
+            fits, yields = _drain(self._job)
+            if row + yields >= n_rows:
+                self._job = _replay(fits, row + yields - n_rows)
+                break
+            self._job = None
+            settle(row + yields, fits)
+            row += yields + 1
+        hist.store(self)
+        return found
+
     # -- persistence ---------------------------------------------------------------
 
     def state_dict(self) -> dict[str, dict[str, float]]:
@@ -225,3 +442,109 @@ class Estimator:
         for w in self.wheels:
             if w.name in state:
                 w.restore(state[w.name])
+
+
+def _drain(job: _Job) -> tuple[list[WheelFit | None], int]:
+    """Run a fit to its end: its result, and how many times it yielded (ticks it spans)."""
+    yields = 0
+    while True:
+        try:
+            next(job)
+        except StopIteration as done:
+            return done.value, yields
+        yields += 1
+
+
+def _replay(fits: list[WheelFit | None], yields: int) -> _Job:
+    """A fit already computed that still yields ``yields`` times, as the ticks expect."""
+    for _ in range(yields):
+        yield
+    return fits
+
+
+class _History:
+    """The event fit's raw history over a block: :meth:`Estimator._record` in arrays."""
+
+    def __init__(self, est: Estimator, values: FloatArray, times: FloatArray) -> None:
+        speeds, press = values[:, est._speed], values[:, est._press]
+        gap = np.isnan(speeds).any(axis=1) | np.isnan(press).any(axis=1)
+        valid: npt.NDArray[np.bool_] = np.logical_not(gap)
+        n_rows = len(values)
+        nan = np.full(n_rows, np.nan)
+        torque = values[:, est._torque] if est._torque is not None else nan
+        slope = values[:, est._slope] if est._slope is not None else nan
+        t_row = times[:, est._speed[0]]
+        self.maxlen = est._raw.maxlen or 1
+        # the rows kept before the block, if the first row does not clear them
+        carried = list(est._raw) if n_rows and valid[0] else []
+        self.c_t = np.array([r[0] for r in carried])
+        self.c_rows = carried
+        kept = np.zeros(n_rows, dtype=np.bool_)
+        run_start = np.zeros(n_rows, dtype=np.int64)
+        edges = np.flatnonzero(np.diff(valid.astype(np.int8))) + 1
+        for a, b in itertools.pairwise([0, *edges.tolist(), n_rows]):
+            if not valid[a]:
+                continue
+            run_start[a:b] = a
+            before = self.c_t[-1] if a == 0 and carried else -np.inf
+            tr = t_row[a:b]
+            prev = np.maximum(before, np.concatenate([[-np.inf], np.maximum.accumulate(tr)[:-1]]))
+            kept[a:b] = tr > prev
+        self.valid, self.run_start = valid, run_start
+        self.rows = np.flatnonzero(kept)
+        self.t = t_row[self.rows]
+        self.speeds, self.press = speeds[self.rows], press[self.rows]
+        self.torque, self.slope = torque[self.rows], slope[self.rows]
+
+    def _span(self, row: int) -> tuple[int, int, bool]:
+        """Kept rows of the history at ``row`` (indices into :attr:`rows`), and whether the
+        carried rows come before them."""
+        a = int(self.run_start[row])
+        lo = int(np.searchsorted(self.rows, a))
+        hi = int(np.searchsorted(self.rows, row, side="right"))
+        return lo, hi, a == 0 and len(self.c_rows) > 0
+
+    def window(
+        self, row: int, t_from: float, t_to: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None:
+        """What :meth:`Estimator._start_job` takes from the history at ``row``."""
+        if not self.valid[row]:
+            return None
+        lo, hi, with_carried = self._span(row)
+        cols = [self.t[lo:hi], self.speeds[lo:hi], self.press[lo:hi], self.torque[lo:hi],
+                self.slope[lo:hi]]  # fmt: skip
+        if with_carried:
+            c = self.c_rows
+            cols = [
+                np.concatenate([self.c_t, cols[0]]),
+                np.concatenate([np.array([r[1] for r in c]), cols[1]]),
+                np.concatenate([np.array([r[2] for r in c]), cols[2]]),
+                np.concatenate([np.array([r[3] for r in c]), cols[3]]),
+                np.concatenate([np.array([r[4] for r in c]), cols[4]]),
+            ]
+        cols = [x[-self.maxlen :] for x in cols]
+        sel = (cols[0] >= t_from) & (cols[0] <= t_to)
+        if not sel.any():
+            return None
+        return cols[0][sel], cols[1][sel].T, cols[2][sel].T, cols[3][sel], cols[4][sel]
+
+    def store(self, est: Estimator) -> None:
+        """Leave the estimator's deque as the last row of the block leaves it."""
+        last = len(self.valid) - 1
+        est._raw.clear()
+        if last < 0 or not self.valid[last]:
+            return
+        lo, hi, with_carried = self._span(last)
+        rows = self.c_rows[-self.maxlen :] if with_carried else []
+        hi_lo = max(lo, hi - self.maxlen)
+        for j in range(hi_lo, hi):
+            rows.append(
+                (
+                    float(self.t[j]),
+                    tuple(self.speeds[j].tolist()),
+                    tuple(self.press[j].tolist()),
+                    float(self.torque[j]),
+                    float(self.slope[j]),
+                )
+            )
+        est._raw.extend(rows[-self.maxlen :])

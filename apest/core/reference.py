@@ -3,26 +3,44 @@
 Thesis ch. 7.3.3 (method two): while the truck rolls without braking, the mean
 of the acceleration is the reference that braking deviates from; ch. 5.1 gives
 the mean (eq. 31) and standard deviation (eq. 32) the WECO zones are built on.
-O(1) per update with running sums; the sums are rebuilt exactly from the window
-every ``window`` updates so rounding cannot accumulate over a months-long run.
-The caller freezes the reference simply by not updating it while braking.
+
+An update only stores the value (O(1)); the statistics are computed when asked
+for, once per braking event, with exactly rounded sums (:func:`math.fsum`) over
+the window. So nothing accumulates over a months-long run, and the result
+depends only on the window's *contents*, not on the order they arrived in or on
+how they were loaded: the bulk path (:meth:`load`) gives bit for bit what
+value-by-value updates give. The caller freezes the reference simply by not
+updating it while braking.
 
 >>> r = RollingStats(window=3)
 >>> for x in (1.0, 2.0, 3.0, 4.0):
 ...     r.update(x)
->>> r.count, r.mean, round(r.std, 6)
-(3, 3.0, 0.816497)
+>>> r.count, r.mean, round(r.std, 6), r.values()
+(3, 3.0, 0.816497, [2.0, 3.0, 4.0])
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+
+
+def window_stats(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and population standard deviation (two-pass, exactly rounded sums)."""
+    n = len(values)
+    if n == 0:
+        return 0.0, 0.0
+    mean = math.fsum(values) / n
+    if n < 2:
+        return mean, 0.0
+    var = math.fsum([(x - mean) * (x - mean) for x in values]) / n
+    return mean, math.sqrt(var)
 
 
 class RollingStats:
     """Mean and population standard deviation of the last ``window`` values."""
 
-    __slots__ = ("_buf", "_i", "_s", "_s2", "_since_rebuild", "count", "window")
+    __slots__ = ("_buf", "_i", "count", "window")
 
     def __init__(self, window: int) -> None:
         if window < 2:
@@ -33,44 +51,37 @@ class RollingStats:
 
     def reset(self) -> None:
         self._i = 0
-        self._s = 0.0
-        self._s2 = 0.0
-        self._since_rebuild = 0
         #: values currently in the window (<= window)
         self.count = 0
 
     def update(self, x: float) -> None:
-        w = self.window
-        slot = self._i % w
-        if self.count == w:
-            old = self._buf[slot]
-            self._s -= old
-            self._s2 -= old * old
-        else:
+        self._buf[self._i] = x
+        self._i = (self._i + 1) % self.window
+        if self.count < self.window:
             self.count += 1
-        self._buf[slot] = x
-        self._s += x
-        self._s2 += x * x
-        self._i += 1
-        self._since_rebuild += 1
-        if self._since_rebuild >= w:
-            self._rebuild()
 
-    def _rebuild(self) -> None:
-        vals = self._buf if self.count == self.window else self._buf[: self.count]
-        self._s = math.fsum(vals)
-        self._s2 = math.fsum(v * v for v in vals)
-        self._since_rebuild = 0
+    def values(self) -> list[float]:
+        """The window's values, oldest first."""
+        if self.count < self.window:
+            return self._buf[: self.count]
+        i = self._i
+        return self._buf[i:] + self._buf[:i]
+
+    def load(self, values: Sequence[float]) -> None:
+        """Set the window to the last ``window`` of ``values`` (oldest first)."""
+        tail = list(values[-self.window :])
+        self.count = len(tail)
+        self._buf[: self.count] = tail
+        self._i = self.count % self.window
+
+    def stats(self) -> tuple[float, float]:
+        """(mean, std) of the window; (0, 0) when empty."""
+        return window_stats(self.values())
 
     @property
     def mean(self) -> float:
-        return self._s / self.count if self.count else 0.0
+        return self.stats()[0]
 
     @property
     def std(self) -> float:
-        n = self.count
-        if n < 2:
-            return 0.0
-        m = self._s / n
-        var = self._s2 / n - m * m
-        return math.sqrt(var) if var > 0.0 else 0.0
+        return self.stats()[1]

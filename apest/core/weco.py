@@ -17,14 +17,41 @@ the wheel); ``"both"`` is the textbook two-sided chart.
 [None, None, None, None, None, 3]
 >>> w.reset(); w.update(-3.2)
 1
+
+:meth:`WecoRules.scan` runs a block of points up to the first firing, as one array:
+
+>>> w.reset(); w.scan(np.array([0.5, -1.5, -1.2, -0.2, -1.1, -1.3, -5.0]))
+(5, 3)
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 
+import numpy as np
+import numpy.typing as npt
+
 _MASK3 = 0b111
 _MASK5 = 0b11111
+
+
+def _window(flags: npt.NDArray[np.bool_], bits: int, width: int) -> npt.NDArray[np.int64]:
+    """Per new point: how many of the last ``width`` flags are set, the earlier ones in ``bits``."""
+    held = [(bits >> i) & 1 for i in range(width - 2, -1, -1)]  # oldest first
+    ext = np.concatenate([np.array(held, dtype=np.int64), flags.astype(np.int64)])
+    c = np.concatenate([np.zeros(1, dtype=np.int64), np.cumsum(ext)])
+    out: npt.NDArray[np.int64] = c[width:] - c[: len(flags)]
+    return out
+
+
+def _bits_at(flags: npt.NDArray[np.bool_], bits: int, width: int, stop: int) -> int:
+    """The bit history (bit 0 newest) after the flags up to index ``stop``."""
+    out = 0
+    for i in range(width):
+        j = stop - i
+        f = int(flags[j]) if j >= 0 else (bits >> (i - stop - 1)) & 1
+        out |= f << i
+    return out
 
 
 class WecoRules:
@@ -89,3 +116,44 @@ class WecoRules:
         if self._r4 and (run <= -9 or (not lo_only and run >= 9)):
             return 4
         return None
+
+    def scan(self, z: npt.NDArray[np.float64]) -> tuple[int, int] | None:
+        """:meth:`update` on each point up to the first that fires: ``(index, rule)`` or None.
+
+        The state afterwards is the one those updates leave (all points if none fires).
+        """
+        m = len(z)
+        if m == 0:
+            return None
+        both = not self._lower_only
+        lo2, hi2, lo1, hi1 = z < -2.0, z > 2.0, z < -1.0, z > 1.0
+        fired: list[tuple[int, npt.NDArray[np.bool_]]] = []
+        if self._r1:
+            fired.append((1, (z < -3.0) | ((z > 3.0) & both)))
+        if self._r2:
+            r2 = _window(lo2, self._lo2, 3) >= 2
+            if both:
+                r2 |= _window(hi2, self._hi2, 3) >= 2
+            fired.append((2, r2))
+        sign = np.where(z > 0.0, 1, np.where(z < 0.0, -1, 0))
+        prev = np.concatenate([[int(np.sign(self._run))], sign[:-1]])
+        idx = np.arange(m)
+        last_break = np.maximum.accumulate(np.where((sign != prev) | (sign == 0), idx, -1))
+        run = sign * np.where(last_break >= 0, idx - last_break + 1, abs(self._run) + idx + 1)
+        if self._r3:
+            r3 = _window(lo1, self._lo1, 5) >= 4
+            if both:
+                r3 |= _window(hi1, self._hi1, 5) >= 4
+            fired.append((3, r3))
+        if self._r4:
+            fired.append((4, (run <= -9) | ((run >= 9) & both)))
+        hit = np.flatnonzero(np.logical_or.reduce([f for _, f in fired]))
+        stop = int(hit[0]) if hit.size else m - 1
+        self._hi2 = _bits_at(hi2, self._hi2, 3, stop)
+        self._lo2 = _bits_at(lo2, self._lo2, 3, stop)
+        self._hi1 = _bits_at(hi1, self._hi1, 5, stop)
+        self._lo1 = _bits_at(lo1, self._lo1, 5, stop)
+        self._run = int(run[stop])
+        if not hit.size:
+            return None
+        return stop, next(rule for rule, f in fired if f[stop])

@@ -22,7 +22,10 @@ empty after a gate clears.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
 
 from apest.core.cusum import LowerCusum
 from apest.core.delay import DelayLine
@@ -38,6 +41,22 @@ from apest.core.weco import WecoRules
 #: aligned samples at or below the threshold that end an event (0.2 s at 100 Hz);
 #: a pressure flickering at its first truncation step stays one event
 END_HOLD = 20
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass
+class WheelBlock:
+    """What :meth:`WheelEstimator.update_many` did, by sample index within the block."""
+
+    #: (sample, the events that sample emitted)
+    events: list[tuple[int, list[EventResult]]] = field(default_factory=list)
+    #: samples that added an event to :attr:`WheelEstimator.pending`
+    pending_at: list[int] = field(default_factory=list)
+    #: [first, end) samples after which the wheel is inside an event (end = len: still in one)
+    spans: list[tuple[int, int]] = field(default_factory=list)
 
 
 class WheelEstimator:
@@ -64,6 +83,8 @@ class WheelEstimator:
         "_p_min",
         "_thr",
         "_trail",
+        "_z_mean",
+        "_z_std",
         "cusum",
         "deriv",
         "filter",
@@ -76,8 +97,6 @@ class WheelEstimator:
         "pdelay",
         "pending",
         "ref",
-        "ref_mean",
-        "ref_std",
         "stale",
         "weco",
     )
@@ -143,8 +162,9 @@ class WheelEstimator:
         self.last_t = 0.0
         self.last_acc = 0.0
         self.last_p = 0.0
-        self.ref_mean = 0.0
-        self.ref_std = 0.0
+        # the reference frozen at the event's start, that its samples are scored against
+        self._z_mean = 0.0
+        self._z_std = 1.0
 
     # -- public surface -------------------------------------------------------------
 
@@ -162,6 +182,15 @@ class WheelEstimator:
     @property
     def estimate(self) -> float:
         return self.filter.estimate
+
+    @property
+    def ref_mean(self) -> float:
+        """The reference mean: frozen inside an event, else the window's now (traces)."""
+        return self._z_mean if self.in_event else self.ref.mean
+
+    @property
+    def ref_std(self) -> float:
+        return self._z_std if self.in_event else self.ref.std
 
     def go_stale(self, t: float, out: list[EventResult]) -> None:
         """Inputs are stale or missing: drop the history (it would span a gap)."""
@@ -212,8 +241,6 @@ class WheelEstimator:
                     self.ref.reset()
                 elif not (self._freeze_raw and braking_raw):
                     self.ref.update(acc)
-                self.ref_mean = self.ref.mean
-                self.ref_std = self.ref.std
                 return
         # inside an event
         if hard is not None and self._ev_reason is None:
@@ -221,7 +248,7 @@ class WheelEstimator:
         if self._dev_t is None:
             if soft is not None and self._ev_reason is None:
                 self._ev_reason = soft
-            z = (acc - self.ref_mean) / self.ref_std
+            z = (acc - self._z_mean) / self._z_std
             if self.cusum is None:
                 rule = self.weco.update(z)
                 if rule is not None:
@@ -239,6 +266,171 @@ class WheelEstimator:
                 # the samples after a brake that bit are not free rolling
                 self._dirty_until = k + self._h2
                 self._dirty_reason = None
+
+    @property
+    def bulk_ok(self) -> bool:
+        """Whether :meth:`update_many` serves this wheel (symmetric difference and WECO)."""
+        return isinstance(self.deriv, SymmetricDifference) and self.cusum is None
+
+    def update_many(
+        self,
+        v_kmh: FloatArray,
+        t_v: FloatArray,
+        p_bar: FloatArray,
+        t_p: FloatArray,
+        hard: IntArray,
+        soft: IntArray,
+        braking_raw: BoolArray,
+        reasons: tuple[str | None, ...],
+    ) -> WheelBlock:
+        """:meth:`update` for each of a block of samples with fresh inputs, bit for bit.
+
+        ``hard`` and ``soft`` are codes into ``reasons`` (0: no gate violated). The
+        per-sample work (derivative, alignment, reference, WECO) runs on arrays; the
+        event logic itself (:meth:`_start`, :meth:`_finish`) runs once per event.
+        """
+        assert isinstance(self.deriv, SymmetricDifference) and self.cusum is None
+        block = WheelBlock()
+        m = len(v_kmh)
+        if m == 0:
+            return block
+        self.stale = False
+        h, h2 = self.pdelay.n, self._h2
+        k_first = self._k + 1
+        self._k += m
+        q = np.arange(m)
+        code = np.where(hard > 0, hard, soft)
+        last_gate = np.maximum.accumulate(np.where(code > 0, q, -1))
+        gate_until = np.where(last_gate >= 0, k_first + last_gate + h2, -1)
+        held = self.pdelay.history()
+        seen = self.pdelay.seen
+        ext_tp = np.concatenate([np.array([x[0] for x in held]), t_p])
+        ext_p = np.concatenate([np.array([x[1] for x in held]), p_bar])
+        self.pdelay.load(
+            list(zip(ext_tp[-h:].tolist(), ext_p[-h:].tolist(), strict=True)), seen + m
+        )
+        acc = self.deriv.update_many(v_kmh, t_v)
+        qf = min(m, max(0, 2 * self.deriv.h - seen))  # the first sample with an output
+        last_bite = -1
+        if qf < m:
+            a = acc[qf:]
+            j = len(held) + np.arange(qf, m) - h
+            ta, pa = ext_tp[j], ext_p[j]
+            self.last_t, self.last_acc, self.last_p = float(ta[-1]), float(a[-1]), float(pa[-1])
+            last_bite = self._events_many(
+                block, qf, a, ta, pa, k_first + qf, hard[qf:], soft[qf:], braking_raw[qf:],
+                gate_until[qf:], last_gate[qf:], code, reasons,
+            )  # fmt: skip
+        self._dirty_until = max(self._dirty_until, int(gate_until[-1]))
+        if last_gate[-1] > last_bite:
+            self._dirty_reason = reasons[int(code[last_gate[-1]])]
+        return block
+
+    def _events_many(
+        self,
+        block: WheelBlock,
+        qf: int,
+        a: FloatArray,
+        ta: FloatArray,
+        pa: FloatArray,
+        k0: int,
+        hard: IntArray,
+        soft: IntArray,
+        braking_raw: BoolArray,
+        gate_until: IntArray,
+        last_gate: IntArray,
+        code: IntArray,
+        reasons: tuple[str | None, ...],
+    ) -> int:
+        """The event logic over a block's outputs (index r = sample - qf); returns the last
+        sample whose event's brake bit (-1: none). ``last_gate`` holds sample indices, as
+        ``code`` is indexed by them."""
+        n = len(a)
+        r_all = np.arange(n)
+        ks = k0 + r_all
+        above = pa > self._thr
+        starts = np.flatnonzero(above)
+        last_above = np.maximum.accumulate(np.where(above, r_all, -1))
+        run_below = r_all - last_above  # samples at or below the threshold, in a row
+        win = np.array(self.ref.values())
+        last_bite = -1
+        pos = 0
+        span_from = 0
+        while pos < n:
+            if not self.in_event:
+                i = int(np.searchsorted(starts, pos))
+                s = int(starts[i]) if i < len(starts) else n
+                if s > pos:
+                    win = self._reference_many(win, a[pos:s], ks[pos:s], gate_until[pos:s],
+                                               braking_raw[pos:s])  # fmt: skip
+                if s == n:
+                    break
+                self._dirty_until = max(self._dirty_until, int(gate_until[s]))
+                if last_gate[s] > last_bite:
+                    self._dirty_reason = reasons[int(code[last_gate[s]])]
+                self.ref.load(win.tolist())
+                self._start(float(ta[s]), int(ks[s]))
+                pos = span_from = s
+            # inside an event from pos (just started, or going on from the last block)
+            below = run_below[pos:] + np.where(last_above[pos:] < pos, self._below, 0)
+            ended = np.flatnonzero(below >= END_HOLD)
+            e = pos + int(ended[0]) if ended.size else None
+            stop = n if e is None else e + 1
+            looking = self._dev_t is None
+            dev = None
+            if looking:
+                dev = self.weco.scan((a[pos:stop] - self._z_mean) / self._z_std)
+            if self._ev_reason is None:
+                first_hard = np.flatnonzero(hard[pos:stop] > 0)
+                soft_stop = stop if dev is None else pos + dev[0] + 1
+                first_soft = np.flatnonzero(soft[pos:soft_stop] > 0) if looking else first_hard[:0]
+                h1 = int(first_hard[0]) if first_hard.size else n
+                s1 = int(first_soft[0]) if first_soft.size else n
+                if h1 < n and h1 <= s1:
+                    self._ev_reason = reasons[int(hard[pos + h1])]
+                elif s1 < n:
+                    self._ev_reason = reasons[int(soft[pos + s1])]
+            if dev is not None:
+                d = pos + dev[0]
+                self._dev_t, self._dev_p, self._dev_rule = float(ta[d]), float(pa[d]), dev[1]
+            if e is None:
+                self._below = int(below[-1])
+                block.spans.append((qf + span_from, qf + n))
+                break
+            out: list[EventResult] = []
+            queued = len(self.pending) if self.pending is not None else 0
+            if self._finish(float(ta[e]), out, None):
+                self._dirty_until = int(ks[e]) + self._h2
+                self._dirty_reason = None
+                last_bite = qf + e
+            if out:
+                block.events.append((qf + e, out))
+            if self.pending is not None and len(self.pending) > queued:
+                block.pending_at.append(qf + e)
+            block.spans.append((qf + span_from, qf + e))
+            pos = e + 1
+        if not self.in_event:
+            self.ref.load(win.tolist())
+        return last_bite
+
+    def _reference_many(
+        self,
+        win: FloatArray,
+        a: FloatArray,
+        ks: IntArray,
+        gate_until: IntArray,
+        braking_raw: BoolArray,
+    ) -> FloatArray:
+        """The reference window after a stretch of samples outside events."""
+        dirty = ks <= np.maximum(self._dirty_until, gate_until)
+        take = ~dirty & ~braking_raw if self._freeze_raw else ~dirty
+        resets = np.flatnonzero(dirty)
+        if resets.size:
+            r = int(resets[-1]) + 1
+            kept: FloatArray = a[r:][take[r:]][-self.ref.window :]
+            return kept
+        out: FloatArray = np.concatenate([win, a[take]])[-self.ref.window :]
+        return out
 
     def resolve(
         self, events: list[EventResult], fit: WheelFit | None, out: list[EventResult]
@@ -307,8 +499,8 @@ class WheelEstimator:
         if self.ref.count < self._min_samples:
             recent = self._dirty_reason if k <= self._dirty_until + self.ref.window else None
             self._ev_reason = recent or "short_pre_braking"
-        self.ref_mean = self.ref.mean
-        self.ref_std = max(self.ref.std, self._min_std)
+        mean, std = self.ref.stats()
+        self._z_mean, self._z_std = mean, max(std, self._min_std)
 
     def _finish(self, t_end: float, out: list[EventResult], forced: str | None) -> bool:
         """Emit the event's result; return whether the brake bit (a deviation was found)."""
