@@ -1,0 +1,151 @@
+"""Estimator.tick_many in blocks gives bit for bit what tick() one row at a time gives.
+
+Random drives with braking events and every disturbance the gates know (missing
+and stale inputs, ABS, accelerator, turning, low speed), cut into random blocks,
+for both profiles and variants of the event logic; then both estimators go on
+tick by tick, which checks the state the blocks leave behind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import numpy.typing as npt
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from apest.config import PROFILES
+from apest.core.estimator import Estimator
+from apest.core.event import EventResult
+from apest.core.params import EstimatorParams, EventParams, WecoParams
+
+Rows = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]
+
+
+def _drive(est: Estimator, seed: int, n: int, disturb: int) -> Rows:
+    """Per tick: time, and the store's values and times (n x inputs)."""
+    rng = np.random.default_rng(seed)
+    idx = est.store.index
+    t = 50.0 + 0.01 * np.arange(n) + rng.uniform(-0.0005, 0.0005, n)
+    values = np.zeros((n, len(idx)))
+    times = np.repeat((t - 0.004)[:, None], len(idx), axis=1)
+    wheels = [w.name for w in est.params.wheels]
+    press = np.zeros(n)
+    for start in range(int(rng.integers(150, 350)), n - 200, int(rng.integers(300, 520))):
+        ramp = np.clip(np.arange(n - start) * rng.uniform(0.008, 0.02), 0.0, 1.2)
+        hold = int(rng.integers(20, 120))
+        down = np.clip(1.2 - (np.arange(n - start) - 60 - hold) * 0.03, 0.0, 1.2)
+        press[start:] = np.maximum(press[start:], np.minimum(ramp, down))
+    decel = np.zeros(n)
+    for j, w in enumerate(wheels):
+        p = np.floor((press * rng.uniform(0.9, 1.1)) / 0.05) * 0.05
+        theta = 0.3 + 0.05 * j
+        decel += np.maximum(p - theta, 0.0)
+        values[:, idx[f"pressure_{w}"]] = p
+    v0 = 40.0 + 30.0 * rng.random()
+    body = v0 - np.cumsum(decel) * 0.01 * 0.8 * 3.6 / len(wheels)
+    for j, w in enumerate(wheels):
+        slip = np.maximum(values[:, idx[f"pressure_{w}"]] - (0.3 + 0.05 * j), 0.0) * 0.4
+        noise = rng.normal(0.0, 0.02, n)
+        values[:, idx[f"speed_{w}"]] = np.round((body - slip + noise) * 256) / 256
+    # repeated speed frames: the tick sees no new sample now and then
+    rep = rng.random(n) < 0.03
+    for w in wheels:
+        c = idx[f"speed_{w}"]
+        for i in np.flatnonzero(rep)[1:]:
+            values[i, c], times[i, c] = values[i - 1, c], times[i - 1, c]
+    names = list(idx)
+    for _ in range(disturb):
+        a = int(rng.integers(0, n - 10))
+        b = min(n, a + int(rng.integers(1, 160)))
+        kind = rng.integers(0, 6)
+        col = idx[names[int(rng.integers(0, len(names)))]]
+        if kind == 0:
+            values[a:b, col] = np.nan  # a J1939 no-value
+        elif kind == 1:
+            times[a:b, col] = times[a, col]  # the input stops arriving
+        elif kind == 2 and "abs_active" in idx:
+            values[a:b, idx["abs_active"]] = 1.0
+        elif kind == 3 and "accelerator_pressed" not in idx and "accelerator_pedal" in idx:
+            values[a:b, idx["accelerator_pedal"]] = 12.0
+        elif kind == 4:
+            values[a:b, idx[f"speed_{wheels[0]}"]] += 3.0  # turning
+        else:
+            values[a:b, idx[f"speed_{wheels[-1]}"]] = 5.0  # below the speed window
+    return t, values, times
+
+
+def _tick(est: Estimator, rows: Rows, i: int) -> list[EventResult]:
+    t, values, times = rows
+    est.store.values[:] = values[i].tolist()
+    est.store.times[:] = times[i].tolist()
+    return est.tick(float(t[i]))
+
+
+def _state(est: Estimator) -> list[object]:
+    out: list[object] = [est.ticks, est.state_dict(), len(est._raw), est._job is not None]
+    for w in est.wheels:
+        out.append(
+            (w.state, w.in_event, w.stale, w._k, w._dirty_until, w._dirty_reason, w._below,
+             w._ev_reason, w._dev_t, w.ref.values(), w.deriv.value, w.pdelay.history(),
+             len(w.pending or ()))
+        )  # fmt: skip
+    return out
+
+
+def _variant(name: str, rules: tuple[int, ...], side: str, freeze: bool) -> EstimatorParams:
+    p = PROFILES[name]
+    return dataclasses.replace(
+        p,
+        weco=WecoParams(rules=rules, side=side),  # type: ignore[arg-type]
+        event=EventParams(vehicle_braking_freezes_reference=freeze),
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    profile=st.sampled_from(["thesis", "default"]),
+    rules=st.sampled_from([(1, 3), (1, 2, 3, 4), (3,)]),
+    side=st.sampled_from(["both", "lower"]),
+    freeze=st.booleans(),
+    disturb=st.integers(0, 12),
+    cuts=st.lists(st.integers(1, 2399), max_size=6),
+)
+def test_blocks_equal_ticks(
+    seed: int,
+    profile: str,
+    rules: tuple[int, ...],
+    side: str,
+    freeze: bool,
+    disturb: int,
+    cuts: list[int],
+) -> None:
+    params = _variant(profile, rules, side, freeze)
+    one, bulk = Estimator(params), Estimator(params)
+    n = 2400
+    rows = _drive(one, seed, n + 300, disturb)
+    expected: list[EventResult] = []
+    for i in range(n):
+        expected.extend(_tick(one, rows, i))
+    got: list[EventResult] = []
+    t, values, times = rows
+    for a, b in zip([0, *sorted(set(cuts))], [*sorted(set(cuts)), n], strict=True):
+        for _, evs in bulk.tick_many(t[a:b], values[a:b], times[a:b]):
+            got.extend(evs)
+    assert got == expected
+    assert _state(bulk) == _state(one)
+    for i in range(n, n + 300):  # the state left behind carries on alike
+        assert _tick(bulk, rows, i) == _tick(one, rows, i)
+    assert _state(bulk) == _state(one)
+
+
+def test_a_drive_has_events_of_every_kind() -> None:
+    """The generator above does make what the property needs: events, accepted and not."""
+    est = Estimator(PROFILES["thesis"])
+    rows = _drive(est, 3, 2400, 6)
+    events = [e for i in range(2400) for e in _tick(est, rows, i)]
+    assert any(e.accepted for e in events) and any(not e.accepted for e in events)
+    assert not any(e.pressure_bar is not None and math.isnan(e.pressure_bar) for e in events)
