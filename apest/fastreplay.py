@@ -88,42 +88,75 @@ class _Schedule:
     k: int = 0
     t_max: float = -math.inf  # latest frame time so far
 
-    def ticks_of(self, t: NDArray[np.float64]) -> tuple[list[float], list[int]]:
+    def ticks_of(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Tick times and, per tick, the number of the chunk's frames applied before it."""
         if not len(t):
-            return [], []
+            return np.zeros(0), np.zeros(0, dtype=np.int64)
         if self.next_tick == math.inf:  # the log's first frame sets the grid, ticks nothing
             self.base = float(t[0]) + 0.5 * self.dt
             self.next_tick = self.base
         prev = np.maximum.accumulate(np.concatenate(([self.t_max], t[:-1])))
         cand = t > prev  # a frame not later than an earlier one cannot start a tick
         cand &= ~self._inside_one_period(prev, t)
-        ticks: list[float] = []
-        bounds: list[int] = []
+        idx = np.flatnonzero(cand)  # records of the running maximum: strictly increasing
+        tc = t[idx]
+        # a frame after a gap goes through the scalar rules; the next tick is never before
+        # the previous candidate, so only these can be gaps
+        maybe_gap = np.flatnonzero(np.diff(tc) > MAX_GAP_S - 2 * self.dt) + 1
+        ticks: list[NDArray[np.float64]] = []
+        bounds: list[NDArray[np.int64]] = []
+        edges = [0, *maybe_gap.tolist(), len(tc)]
+        for a, b in itertools.pairwise(edges):
+            if a == b:
+                continue
+            one_t, one_b = self._scalar(float(tc[a]), int(idx[a]))  # the first, or a gap
+            ticks.append(one_t)
+            bounds.append(one_b)
+            a += 1
+            if a < b:
+                run_t, run_pos = self._run(tc[a:b])
+                ticks.append(run_t)
+                bounds.append(idx[a:b][run_pos])
+        self.t_max = max(self.t_max, float(t.max()))
+        if not ticks:
+            return np.zeros(0), np.zeros(0, dtype=np.int64)
+        return np.concatenate(ticks), np.concatenate(bounds)
+
+    def _scalar(self, tj: float, j: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """The streaming replay's very rules for one frame that may start ticks."""
         dt, base, next_tick, k = self.dt, self.base, self.next_tick, self.k
-        idx = np.flatnonzero(cand)
-        for j, tj in zip(idx.tolist(), t[idx].tolist(), strict=True):
-            # from here on, the very code of apest.replay.replay_log
-            if next_tick == math.inf:
-                base = tj + 0.5 * dt
-                next_tick = base
-            if tj > next_tick:
-                if tj - next_tick > MAX_GAP_S:
-                    for _ in range(self.stale_ticks):
-                        ticks.append(next_tick)
-                        bounds.append(j)
-                        k += 1
-                        next_tick = base + k * dt
-                    k += int((tj - next_tick) / dt)
-                    next_tick = base + k * dt
-                while next_tick < tj:
+        ticks: list[float] = []
+        if tj > next_tick:
+            if tj - next_tick > MAX_GAP_S:
+                for _ in range(self.stale_ticks):
                     ticks.append(next_tick)
-                    bounds.append(j)
                     k += 1
                     next_tick = base + k * dt
-        self.base, self.next_tick, self.k = base, next_tick, k
-        self.t_max = max(self.t_max, float(t.max()))
-        return ticks, bounds
+                k += int((tj - next_tick) / dt)
+                next_tick = base + k * dt
+            while next_tick < tj:
+                ticks.append(next_tick)
+                k += 1
+                next_tick = base + k * dt
+        self.next_tick, self.k = next_tick, k
+        return np.array(ticks, dtype=np.float64), np.full(len(ticks), j, dtype=np.int64)
+
+    def _run(self, tc: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """Ticks of increasing frame times with no gap among them, and the position of
+        the frame that starts each: every grid point before the last, each started by
+        the first frame later than it (what the scalar rules do frame by frame)."""
+        dt, base, k = self.dt, self.base, self.k
+        last = float(tc[-1])
+        end = k + max(0, math.ceil((last - self.next_tick) / dt))
+        while base + end * dt < last:
+            end += 1
+        while end > k and base + (end - 1) * dt >= last:
+            end -= 1
+        grid = np.arange(k, end, dtype=np.float64) * dt + base
+        self.k = end
+        self.next_tick = base + end * dt
+        pos: NDArray[np.int64] = np.searchsorted(tc, grid, side="right").astype(np.int64)
+        return grid, pos
 
     def _inside_one_period(
         self, prev: NDArray[np.float64], t: NDArray[np.float64]
@@ -154,7 +187,6 @@ class _Filler:
     def __init__(self, engine: Engine) -> None:
         self.decoder = engine.decoder
         self.messages = _decoders(engine)
-        self.cols = [np.array([i for i, _ in d.targets], dtype=np.int64) for d in self.messages]
         n = len(engine.store.values)
         self.values = np.full(n, np.nan)  # the store after the frames so far
         self.times = np.full(n, -np.inf)
@@ -174,52 +206,67 @@ class _Filler:
         return out
 
     def fill(
-        self, chunk: Chunk, bounds: list[int]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
-        """Per tick (row): the store's values, its times, and the decoder's counters."""
+        self, chunk: Chunk, bounds: NDArray[np.int64], *, per_tick_counters: bool = True
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64] | None]:
+        """Per tick (row): the store's values, its times, and the decoder's counters.
+
+        Values and times come as (ticks x inputs) views of column-major arrays: the
+        core reads them an input at a time. Without ``per_tick_counters`` only the
+        running totals are kept (the bulk core does not publish the status frame).
+        """
         n = len(chunk)
         msg = self._message_of(chunk)
         lengths = np.array([d.length for d in self.messages] + [0], dtype=np.int64)
         short = (msg >= 0) & (chunk.dlen < lengths[msg])
-        flags = np.zeros((n, len(_COUNTERS)), dtype=np.int64)
-        flags[:, 1] = msg < 0
-        flags[:, 2] = short
+        flags = np.zeros((n, len(_COUNTERS)), dtype=np.int64) if per_tick_counters else None
+        totals = np.zeros(len(_COUNTERS), dtype=np.int64)
+        totals[1] = np.count_nonzero(msg < 0)
+        totals[2] = np.count_nonzero(short)
+        if flags is not None:
+            flags[:, 1] = msg < 0
+            flags[:, 2] = short
         b = np.asarray(bounds, dtype=np.int64)
-        vals = np.tile(self.values, (len(b), 1))
-        times = np.tile(self.times, (len(b), 1))
+        width = len(self.values)
+        vals = np.empty((width, len(b)))
+        times = np.empty((width, len(b)))
+        vals[:] = self.values[:, None]
+        times[:] = self.times[:, None]
         for m, dec in enumerate(self.messages):
             rows = np.flatnonzero((msg == m) & ~short)
             if not len(rows):
                 continue
-            cols = self.cols[m]
-            dv = np.empty((len(rows) + 1, len(cols)))
-            dv[0] = self.values[cols]
             oor_any = np.zeros(len(rows), dtype=np.bool_)
             missing = np.zeros(len(rows), dtype=np.int64)
             frames = chunk.payload[rows]
-            for c, (_, sig) in enumerate(dec.targets):
+            ft = chunk.t[rows]
+            pick = np.searchsorted(rows, b, side="left")  # frames of m applied before each tick
+            seen = pick > 0
+            last = np.maximum(pick - 1, 0)
+            tick_t = np.where(seen, ft[last], 0.0)
+            for col, sig in dec.targets:
                 v, oor = decode_array(sig, frames)
-                dv[1:, c] = v
                 oor_any |= oor
                 missing += np.isnan(v) & ~oor
-            dt_ = np.empty((len(rows) + 1, len(cols)))
-            dt_[0] = self.times[cols]
-            dt_[1:] = chunk.t[rows, None]
-            flags[rows, 0] = ~oor_any
-            flags[rows, 3] = oor_any
-            flags[rows, 4] = missing
-            pick = np.searchsorted(rows, b, side="left")  # frames of m applied before each tick
-            vals[:, cols] = dv[pick]
-            times[:, cols] = dt_[pick]
-            self.values[cols] = dv[-1]
-            self.times[cols] = dt_[-1]
+                vals[col] = np.where(seen, v[last], self.values[col])
+                times[col] = np.where(seen, tick_t, self.times[col])
+                self.values[col] = v[-1]
+                self.times[col] = ft[-1]
+            n_oor = int(np.count_nonzero(oor_any))
+            totals += (len(rows) - n_oor, 0, 0, n_oor, int(missing.sum()))
+            if flags is not None:
+                flags[rows, 0] = ~oor_any
+                flags[rows, 3] = oor_any
+                flags[rows, 4] = missing
             self.seen[m] += len(rows)
-        cum = np.empty((n + 1, len(_COUNTERS)), dtype=np.int64)
-        cum[0] = self.counters
-        np.cumsum(flags, axis=0, out=cum[1:])
-        cum[1:] += self.counters
-        self.counters = cum[-1].copy()
-        return vals, times, cum[b]
+        per_tick = None
+        if flags is not None:
+            cum = np.empty((n + 1, len(_COUNTERS)), dtype=np.int64)
+            cum[0] = self.counters
+            np.cumsum(flags, axis=0, out=cum[1:])
+            cum[1:] += self.counters
+            per_tick = cum[b]
+        self.counters = self.counters + totals
+        return vals.T, times.T, per_tick
 
     def finish(self, engine: Engine) -> None:
         """Leave the store, counters and seen-counts as the streaming replay would."""
@@ -343,17 +390,17 @@ def replay_with(
             if len(chunk):
                 lo, hi = min(lo, float(chunk.t.min())), max(hi, float(chunk.t.max()))
             ticks, bounds = sched.ticks_of(chunk.t)
-            vals, times, counts = filler.fill(chunk, bounds)
+            vals, times, counts = filler.fill(chunk, bounds, per_tick_counters=not bulk)
             c2 = clock()
             spent["decode_fill"] += c2 - c1
-            if bulk:
-                run_block(np.asarray(ticks), vals, times)
+            if counts is None:
+                run_block(ticks, vals, times)
             else:
                 # flat lists sliced per tick: a list per row would be as many GC-tracked
                 # objects, and the collections they trigger cost more than the fill
                 flat_v, flat_t = vals.ravel().tolist(), times.ravel().tolist()
                 flat_c = counts.ravel().tolist()
-                for i, at in enumerate(ticks):
+                for i, at in enumerate(ticks.tolist()):
                     o = i * width
                     store_values[:] = flat_v[o : o + width]
                     store_times[:] = flat_t[o : o + width]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import itertools
 import json
 import math
 import os
@@ -31,9 +32,9 @@ from apest.config import BUILTIN_DBC, load_config
 from apest.engine import Engine
 from apest.fastdecode import decode_array
 from apest.fastlog import iter_chunks
-from apest.fastreplay import fast_replay_log, replay_with
+from apest.fastreplay import _Schedule, fast_replay_log, replay_with
 from apest.logformats import iter_log
-from apest.replay import StrictError, replay_log
+from apest.replay import MAX_GAP_S, StrictError, replay_log
 from apest.sim.command import write_outputs
 
 REPO = Path(__file__).resolve().parents[1]
@@ -357,3 +358,53 @@ def test_same_on_fuzzed_logs(drive: Path, tmp_path: Path, edits: list[Any], chun
     b = fast_replay_log(p, cfg, chunk_bytes=chunk)
     assert json.dumps(a.report) == json.dumps(b.report)
     assert a.bad_lines == b.bad_lines
+
+
+def _schedule_oracle(ts: list[float], dt: float, stale_ticks: int) -> list[tuple[float, int]]:
+    """replay_log's tick rules frame by frame: (tick time, frames applied before it)."""
+    out: list[tuple[float, int]] = []
+    base = next_tick = math.inf
+    k = 0
+    for j, t in enumerate(ts):
+        if next_tick == math.inf:
+            base = t + 0.5 * dt
+            next_tick = base
+        if t > next_tick:
+            if t - next_tick > MAX_GAP_S:
+                for _ in range(stale_ticks):
+                    out.append((next_tick, j))
+                    k += 1
+                    next_tick = base + k * dt
+                k += int((t - next_tick) / dt)
+                next_tick = base + k * dt
+            while next_tick < t:
+                out.append((next_tick, j))
+                k += 1
+                next_tick = base + k * dt
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    steps=st.lists(
+        st.one_of(
+            st.sampled_from([0.0, 0.0002, 0.0025, 0.01, 0.01, 0.0100001, 0.03]),
+            st.floats(-0.05, 0.05),
+            st.floats(0.9, 4.0),  # gaps around and beyond MAX_GAP_S
+        ),
+        min_size=1,
+        max_size=300,
+    ),
+    cuts=st.lists(st.integers(0, 300), max_size=5),
+)
+def test_schedule_equals_the_streaming_rules(steps: list[float], cuts: list[int]) -> None:
+    ts = (1_700_000_000.0 + np.cumsum(steps)).tolist()
+    dt, stale = 0.01, 11
+    expected = _schedule_oracle(ts, dt, stale)
+    sched = _Schedule(dt, stale)
+    got: list[tuple[float, int]] = []
+    edges = sorted({0, len(ts), *(c for c in cuts if c < len(ts))})
+    for a, b in itertools.pairwise(edges):
+        ticks, bounds = sched.ticks_of(np.array(ts[a:b]))
+        got.extend(zip(ticks.tolist(), (a + bounds).tolist(), strict=True))
+    assert got == expected
