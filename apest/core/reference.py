@@ -4,13 +4,12 @@ Thesis ch. 7.3.3 (method two): while the truck rolls without braking, the mean
 of the acceleration is the reference that braking deviates from; ch. 5.1 gives
 the mean (eq. 31) and standard deviation (eq. 32) the WECO zones are built on.
 
-An update only stores the value (O(1)); the statistics are computed when asked
-for, once per braking event, with exactly rounded sums (:func:`math.fsum`) over
-the window. So nothing accumulates over a months-long run, and the result
-depends only on the window's *contents*, not on the order they arrived in or on
-how they were loaded: the bulk path (:meth:`load`) gives bit for bit what
-value-by-value updates give. The caller freezes the reference simply by not
-updating it while braking.
+An update only stores the value (O(1)); the statistics are computed from the
+window when asked for, once per braking event (two passes, exactly rounded sums).
+So no rounding accumulates over a months-long run, and the result depends only on
+the window's values, however they got there: the bulk path
+(:meth:`load`) gives bit for bit what value-by-value updates give. The caller
+freezes the reference simply by not updating it while braking.
 
 >>> r = RollingStats(window=3)
 >>> for x in (1.0, 2.0, 3.0, 4.0):
@@ -24,17 +23,23 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 
 def window_stats(values: Sequence[float]) -> tuple[float, float]:
-    """Mean and population standard deviation (two-pass, exactly rounded sums)."""
+    """Mean and population standard deviation: two passes, exactly rounded sums.
+
+    Exactly rounded (:func:`math.fsum`), so the result depends on the values only,
+    not on their order or on how the sums are vectorised.
+    """
     n = len(values)
     if n == 0:
         return 0.0, 0.0
     mean = math.fsum(values) / n
     if n < 2:
         return mean, 0.0
-    var = math.fsum([(x - mean) * (x - mean) for x in values]) / n
-    return mean, math.sqrt(var)
+    d = np.asarray(values, dtype=np.float64) - mean
+    return mean, math.sqrt(math.fsum((d * d).tolist()) / n)
 
 
 class RollingStats:

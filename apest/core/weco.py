@@ -35,23 +35,21 @@ _MASK3 = 0b111
 _MASK5 = 0b11111
 
 
-def _window(flags: npt.NDArray[np.bool_], bits: int, width: int) -> npt.NDArray[np.int64]:
-    """Per new point: how many of the last ``width`` flags are set, the earlier ones in ``bits``."""
-    held = [(bits >> i) & 1 for i in range(width - 2, -1, -1)]  # oldest first
-    ext = np.concatenate([np.array(held, dtype=np.int64), flags.astype(np.int64)])
-    c = np.concatenate([np.zeros(1, dtype=np.int64), np.cumsum(ext)])
-    out: npt.NDArray[np.int64] = c[width:] - c[: len(flags)]
-    return out
+def _counts(flags: npt.NDArray[np.bool_], bits: int, width: int) -> npt.NDArray[np.int64]:
+    """Per point: how many of the last ``width`` flags are set, the earlier ones in ``bits``."""
+    c: npt.NDArray[np.int64] = np.convolve(flags.astype(np.int64), np.ones(width, np.int64))[
+        : len(flags)
+    ]
+    if bits:
+        for q in range(min(len(flags), width - 1)):
+            c[q] += (bits & ((1 << (width - 1 - q)) - 1)).bit_count()
+    return c
 
 
-def _bits_at(flags: npt.NDArray[np.bool_], bits: int, width: int, stop: int) -> int:
-    """The bit history (bit 0 newest) after the flags up to index ``stop``."""
-    out = 0
-    for i in range(width):
-        j = stop - i
-        f = int(flags[j]) if j >= 0 else (bits >> (i - stop - 1)) & 1
-        out |= f << i
-    return out
+def _first(hit: npt.NDArray[np.bool_]) -> int:
+    """Index of the first True, or len(hit)."""
+    i = int(hit.argmax())
+    return i if hit[i] else len(hit)
 
 
 class WecoRules:
@@ -126,34 +124,58 @@ class WecoRules:
         if m == 0:
             return None
         both = not self._lower_only
-        lo2, hi2, lo1, hi1 = z < -2.0, z > 2.0, z < -1.0, z > 1.0
-        fired: list[tuple[int, npt.NDArray[np.bool_]]] = []
+        firsts: list[tuple[int, int]] = []
         if self._r1:
-            fired.append((1, (z < -3.0) | ((z > 3.0) & both)))
-        if self._r2:
-            r2 = _window(lo2, self._lo2, 3) >= 2
+            hit = z < -3.0
             if both:
-                r2 |= _window(hi2, self._hi2, 3) >= 2
-            fired.append((2, r2))
+                hit |= z > 3.0
+            firsts.append((_first(hit), 1))
+        for rule, on, sigma, width, need, lo_bits, hi_bits in (
+            (2, self._r2, 2.0, 3, 2, self._lo2, self._hi2),
+            (3, self._r3, 1.0, 5, 4, self._lo1, self._hi1),
+        ):
+            if on:
+                hit = _counts(z < -sigma, lo_bits, width) >= need
+                if both:
+                    hit |= _counts(z > sigma, hi_bits, width) >= need
+                firsts.append((_first(hit), rule))
+        if self._r4:
+            run = self._runs(z)
+            firsts.append((_first((run <= -9) | ((run >= 9) & both)), 4))
+        stop, rule = min(firsts)
+        self._advance(z, min(stop, m - 1))
+        return None if stop == m else (stop, rule)
+
+    def _runs(self, z: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
+        """The signed run length on one side of the mean after each point."""
+        m = len(z)
         sign = np.where(z > 0.0, 1, np.where(z < 0.0, -1, 0))
         prev = np.concatenate([[int(np.sign(self._run))], sign[:-1]])
         idx = np.arange(m)
         last_break = np.maximum.accumulate(np.where((sign != prev) | (sign == 0), idx, -1))
-        run = sign * np.where(last_break >= 0, idx - last_break + 1, abs(self._run) + idx + 1)
-        if self._r3:
-            r3 = _window(lo1, self._lo1, 5) >= 4
-            if both:
-                r3 |= _window(hi1, self._hi1, 5) >= 4
-            fired.append((3, r3))
-        if self._r4:
-            fired.append((4, (run <= -9) | ((run >= 9) & both)))
-        hit = np.flatnonzero(np.logical_or.reduce([f for _, f in fired]))
-        stop = int(hit[0]) if hit.size else m - 1
-        self._hi2 = _bits_at(hi2, self._hi2, 3, stop)
-        self._lo2 = _bits_at(lo2, self._lo2, 3, stop)
-        self._hi1 = _bits_at(hi1, self._hi1, 5, stop)
-        self._lo1 = _bits_at(lo1, self._lo1, 5, stop)
-        self._run = int(run[stop])
-        if not hit.size:
-            return None
-        return stop, next(rule for rule, f in fired if f[stop])
+        run: npt.NDArray[np.int64] = sign * np.where(
+            last_break >= 0, idx - last_break + 1, abs(self._run) + idx + 1
+        )
+        return run
+
+    def _advance(self, z: npt.NDArray[np.float64], stop: int) -> None:
+        """The state after updating on ``z[: stop + 1]``."""
+        if stop < 5:
+            for x in z[: stop + 1].tolist():
+                self.update(x)
+            return
+        x_stop = float(z[stop])
+        run = 0
+        if x_stop > 0.0 or x_stop < 0.0:
+            seg = z[: stop + 1]
+            breaks = np.flatnonzero(~(seg > 0.0) if x_stop > 0.0 else ~(seg < 0.0))
+            if breaks.size:
+                run = stop - int(breaks[-1])
+            else:
+                same = (self._run > 0) == (x_stop > 0.0) and self._run != 0
+                run = stop + 1 + (abs(self._run) if same else 0)
+            run = run if x_stop > 0.0 else -run
+        self.reset()  # the bit histories hold the last five points only
+        for x in z[stop - 4 : stop + 1].tolist():
+            self.update(x)
+        self._run = run

@@ -352,6 +352,7 @@ class WheelEstimator:
         starts = np.flatnonzero(above)
         last_above = np.maximum.accumulate(np.where(above, r_all, -1))
         run_below = r_all - last_above  # samples at or below the threshold, in a row
+        holds = np.flatnonzero(run_below == END_HOLD)  # where such a run reaches END_HOLD
         win = np.array(self.ref.values())
         last_bite = -1
         pos = 0
@@ -372,9 +373,14 @@ class WheelEstimator:
                 self._start(float(ta[s]), int(ks[s]))
                 pos = span_from = s
             # inside an event from pos (just started, or going on from the last block)
-            below = run_below[pos:] + np.where(last_above[pos:] < pos, self._below, 0)
-            ended = np.flatnonzero(below >= END_HOLD)
-            e = pos + int(ended[0]) if ended.size else None
+            # the end: END_HOLD samples at or below the threshold, counting those before pos
+            e = None
+            early = pos + END_HOLD - self._below - 1
+            if self._below and early < n and last_above[early] < pos:
+                e = early
+            else:
+                i = int(np.searchsorted(holds, pos))
+                e = int(holds[i]) if i < len(holds) else None
             stop = n if e is None else e + 1
             looking = self._dev_t is None
             dev = None
@@ -394,7 +400,7 @@ class WheelEstimator:
                 d = pos + dev[0]
                 self._dev_t, self._dev_p, self._dev_rule = float(ta[d]), float(pa[d]), dev[1]
             if e is None:
-                self._below = int(below[-1])
+                self._below = int(run_below[-1]) + (self._below if last_above[-1] < pos else 0)
                 block.spans.append((qf + span_from, qf + n))
                 break
             out: list[EventResult] = []
