@@ -187,6 +187,8 @@ class _Filler:
     def __init__(self, engine: Engine) -> None:
         self.decoder = engine.decoder
         self.messages = _decoders(engine)
+        self._index = {id(d): m for m, d in enumerate(self.messages)}
+        self._known: dict[int, int] = {}
         n = len(engine.store.values)
         self.values = np.full(n, np.nan)  # the store after the frames so far
         self.times = np.full(n, -np.inf)
@@ -196,14 +198,20 @@ class _Filler:
     def _message_of(self, chunk: Chunk) -> NDArray[np.int64]:
         """Index into :attr:`messages` of each frame; -1 for unknown ids and 11-bit frames."""
         out = np.full(len(chunk), -1, dtype=np.int64)
-        index = {id(d): m for m, d in enumerate(self.messages)}
-        ext_ids = chunk.can_id[chunk.extended]
         where = np.flatnonzero(chunk.extended)
-        for can_id in np.unique(ext_ids).tolist():
-            dec = self.decoder.lookup(can_id)
-            if dec is not None:
-                out[where[ext_ids == can_id]] = index[id(dec)]
+        ids, inverse = np.unique(chunk.can_id[where], return_inverse=True)
+        table = np.array([self._index_of(i) for i in ids.tolist()], dtype=np.int64)
+        if len(where):
+            out[where] = table[inverse]
         return out
+
+    def _index_of(self, can_id: int) -> int:
+        """The message an extended id decodes as (its index), or -1; cached per id."""
+        m = self._known.get(can_id)
+        if m is None:
+            dec = self.decoder.lookup(can_id)
+            m = self._known[can_id] = -1 if dec is None else self._index[id(dec)]
+        return m
 
     def fill(
         self, chunk: Chunk, bounds: NDArray[np.int64], *, per_tick_counters: bool = True
