@@ -85,7 +85,8 @@ def _tick(est: Estimator, rows: Rows, i: int) -> list[EventResult]:
 
 
 def _state(est: Estimator) -> list[object]:
-    out: list[object] = [est.ticks, est.state_dict(), len(est._raw), est._job is not None]
+    history = [x.tobytes() for x in est._raw.rows()]  # bit for bit, NaN included
+    out: list[object] = [est.ticks, est.state_dict(), history, est._job is not None]
     for w in est.wheels:
         out.append(
             (w.state, w.in_event, w.stale, w._k, w._dirty_until, w._dirty_reason, w._below,

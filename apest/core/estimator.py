@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections import deque
 from collections.abc import Generator, Iterable
 
 import numpy as np
 import numpy.typing as npt
 
 from apest.core.event import EventResult
+from apest.core.history import RawHistory, Window
 from apest.core.onset_fit import WheelFit, fit_steps
 from apest.core.params import EstimatorParams
 from apest.core.signals import VEHICLE_INPUTS, SignalStore, wheel_inputs
@@ -95,9 +95,7 @@ class Estimator:
         self.ticks = 0
         # the event fit's raw history: (t, speeds, pressures, torque, slope) per tick
         self._fit = params.onset.method == "fit"
-        self._raw: deque[tuple[float, tuple[float, ...], tuple[float, ...], float, float]] = deque(
-            maxlen=max(1, round(params.onset.buffer_s / params.dt))
-        )
+        self._raw = RawHistory(max(1, round(params.onset.buffer_s / params.dt)), len(params.wheels))
         self._torque = idx.get("wheel_torque")
         self._slope = idx.get("road_slope")
         self._driven = np.array([w.driven for w in params.wheels])
@@ -171,8 +169,8 @@ class Estimator:
 
     def _record(self, t: float) -> None:
         values = self.store.values
-        speeds = tuple(values[i] for i in self._speed)
-        pressures = tuple(values[i] for i in self._press)
+        speeds = [values[i] for i in self._speed]
+        pressures = [values[i] for i in self._press]
         if any(x != x for x in speeds) or any(x != x for x in pressures):
             self._raw.clear()  # a gap: the history would not be contiguous
             return
@@ -180,9 +178,9 @@ class Estimator:
         slope = values[self._slope] if self._slope is not None else math.nan
         # the row's time is the speed sample's own (the ECU's clock, not the tick's)
         t_row = self.store.times[self._speed[0]]
-        if self._raw and t_row <= self._raw[-1][0]:
+        if len(self._raw) and t_row <= self._raw.last_t:
             return  # no new speed sample since the last tick
-        self._raw.append((t_row, speeds, pressures, torque, slope))
+        self._raw.append(t_row, speeds, pressures, torque, slope)
 
     def _start_job(self, out: list[EventResult]) -> None:
         """Take the wheels' pending events and start one joint fit over their window.
@@ -195,17 +193,7 @@ class Estimator:
             if w.pending:
                 w.pending.clear()
         t_from, t_to = self._fit_span(taken)
-        rows = [r for r in self._raw if t_from <= r[0] <= t_to]
-        window = None
-        if rows:
-            window = (
-                np.array([r[0] for r in rows]),
-                np.array([r[1] for r in rows]).T,
-                np.array([r[2] for r in rows]).T,
-                np.array([r[3] for r in rows]),
-                np.array([r[4] for r in rows]),
-            )
-        self._launch(taken, t_from, window, out)
+        self._launch(taken, t_from, self._raw.between(t_from, t_to), out)
         if self._job is not None:
             self._step(out)
 
@@ -219,13 +207,13 @@ class Estimator:
         self,
         taken: list[list[EventResult]],
         t_from: float,
-        window: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None,
+        window: Window | None,
         out: list[EventResult],
     ) -> None:
         """Start the fit of ``taken`` on its window (t, speeds, pressures, torque, slope),
         or settle them at once if the history no longer reaches back."""
         self._job_events = taken
-        if window is None or window[0][0] > t_from + 0.5:
+        if window is None or not len(window[0]) or window[0][0] > t_from + 0.5:
             lost = WheelFit(math.nan, math.inf, 0.0, 0.0, False, "window_lost")
             self._settle([lost] * len(self.wheels), out)
             return
@@ -474,11 +462,10 @@ class _History:
         torque = values[:, est._torque] if est._torque is not None else nan
         slope = values[:, est._slope] if est._slope is not None else nan
         t_row = times[:, est._speed[0]]
-        self.maxlen = est._raw.maxlen or 1
-        # the rows kept before the block, if the first row does not clear them
-        carried = list(est._raw) if n_rows and valid[0] else []
-        self.c_t = np.array([r[0] for r in carried])
-        self.c_rows = carried
+        self.held = est._raw
+        # the rows kept before the block go on, unless the first row clears them
+        self.carried = bool(n_rows and valid[0] and len(est._raw))
+        self.empty = RawHistory(est._raw.size, len(est.wheels))
         kept = np.zeros(n_rows, dtype=np.bool_)
         run_start = np.zeros(n_rows, dtype=np.int64)
         edges = np.flatnonzero(np.diff(valid.astype(np.int8))) + 1
@@ -486,65 +473,40 @@ class _History:
             if not valid[a]:
                 continue
             run_start[a:b] = a
-            before = self.c_t[-1] if a == 0 and carried else -np.inf
+            before = est._raw.last_t if a == 0 and self.carried else -np.inf
             tr = t_row[a:b]
             prev = np.maximum(before, np.concatenate([[-np.inf], np.maximum.accumulate(tr)[:-1]]))
             kept[a:b] = tr > prev
         self.valid, self.run_start = valid, run_start
         self.rows = np.flatnonzero(kept)
-        self.t = t_row[self.rows]
-        self.speeds, self.press = speeds[self.rows], press[self.rows]
-        self.torque, self.slope = torque[self.rows], slope[self.rows]
+        r = self.rows
+        self.block: Window = (t_row[r], speeds[r], press[r], torque[r], slope[r])
 
-    def _span(self, row: int) -> tuple[int, int, bool]:
-        """Kept rows of the history at ``row`` (indices into :attr:`rows`), and whether the
-        carried rows come before them."""
+    def _part(self, row: int) -> tuple[RawHistory, Window]:
+        """At ``row``: the history kept before the block that still counts, and the block's
+        rows kept since (speeds and pressures rows x wheels)."""
         a = int(self.run_start[row])
         lo = int(np.searchsorted(self.rows, a))
         hi = int(np.searchsorted(self.rows, row, side="right"))
-        return lo, hi, a == 0 and len(self.c_rows) > 0
+        before = self.held if a == 0 and self.carried else self.empty
+        return before, tuple(x[lo:hi] for x in self.block)  # type: ignore[return-value]
 
-    def window(
-        self, row: int, t_from: float, t_to: float
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None:
+    def window(self, row: int, t_from: float, t_to: float) -> Window | None:
         """What :meth:`Estimator._start_job` takes from the history at ``row``."""
         if not self.valid[row]:
             return None
-        lo, hi, with_carried = self._span(row)
-        cols = [self.t[lo:hi], self.speeds[lo:hi], self.press[lo:hi], self.torque[lo:hi],
-                self.slope[lo:hi]]  # fmt: skip
-        if with_carried:
-            c = self.c_rows
-            cols = [
-                np.concatenate([self.c_t, cols[0]]),
-                np.concatenate([np.array([r[1] for r in c]), cols[1]]),
-                np.concatenate([np.array([r[2] for r in c]), cols[2]]),
-                np.concatenate([np.array([r[3] for r in c]), cols[3]]),
-                np.concatenate([np.array([r[4] for r in c]), cols[4]]),
-            ]
-        cols = [x[-self.maxlen :] for x in cols]
-        sel = (cols[0] >= t_from) & (cols[0] <= t_to)
-        if not sel.any():
-            return None
-        return cols[0][sel], cols[1][sel].T, cols[2][sel].T, cols[3][sel], cols[4][sel]
+        before, since = self._part(row)
+        return before.between(t_from, t_to, since)
 
     def store(self, est: Estimator) -> None:
-        """Leave the estimator's deque as the last row of the block leaves it."""
+        """Leave the estimator's history as the last row of the block leaves it."""
         last = len(self.valid) - 1
-        est._raw.clear()
-        if last < 0 or not self.valid[last]:
+        if last < 0:
             return
-        lo, hi, with_carried = self._span(last)
-        rows = self.c_rows[-self.maxlen :] if with_carried else []
-        hi_lo = max(lo, hi - self.maxlen)
-        for j in range(hi_lo, hi):
-            rows.append(
-                (
-                    float(self.t[j]),
-                    tuple(self.speeds[j].tolist()),
-                    tuple(self.press[j].tolist()),
-                    float(self.torque[j]),
-                    float(self.slope[j]),
-                )
-            )
-        est._raw.extend(rows[-self.maxlen :])
+        if not self.valid[last]:
+            est._raw.clear()
+            return
+        before, since = self._part(last)
+        if before is not est._raw:
+            est._raw.clear()
+        est._raw.extend(since)
