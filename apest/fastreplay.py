@@ -247,16 +247,19 @@ class _Filler:
             missing = np.zeros(len(rows), dtype=np.int64)
             frames = chunk.payload[rows]
             ft = chunk.t[rows]
-            pick = np.searchsorted(rows, b, side="left")  # frames of m applied before each tick
-            seen = pick > 0
-            last = np.maximum(pick - 1, 0)
-            tick_t = np.where(seen, ft[last], 0.0)
+            # per tick, how many frames of m come before it: 0 keeps the value held
+            pick = np.searchsorted(rows, b, side="left")
+            held_t = np.empty(len(rows) + 1)
+            held_t[1:] = ft
+            held_v = np.empty(len(rows) + 1)
             for col, sig in dec.targets:
                 v, oor = decode_array(sig, frames)
                 oor_any |= oor
                 missing += np.isnan(v) & ~oor
-                vals[col] = np.where(seen, v[last], self.values[col])
-                times[col] = np.where(seen, tick_t, self.times[col])
+                held_v[0], held_v[1:] = self.values[col], v
+                held_t[0] = self.times[col]
+                np.take(held_v, pick, out=vals[col])
+                np.take(held_t, pick, out=times[col])
                 self.values[col] = v[-1]
                 self.times[col] = ft[-1]
             n_oor = int(np.count_nonzero(oor_any))
