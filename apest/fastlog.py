@@ -10,10 +10,11 @@ How: the lines of one length share the layout of the first of them,
 ``(digits.digits) iface id#hexdata``. Each line is read as a few 8-byte words
 (one ``uint64`` per line and word), and every check and conversion is a handful
 of whole-array integer operations on those words, eight characters at a time
-(SWAR): a range test per character class, decimal digits by three
-multiply-and-add steps, hex nibbles packed into bytes by shifts. When every line
-of a chunk has one length (the usual case) the words are strided views of the
-buffer itself; otherwise the lines are grouped by length. Every line that does
+(SWAR): a range test per character class, then decimal digits and hex nibbles
+combined pairwise by three multiply-shift steps. When every line of a chunk has
+one length (the usual case) the words are strided views of the buffer itself;
+otherwise the lines are grouped by length, long runs of neighbours copied into
+one buffer, scattered lines gathered word by word. Every line that does
 not fit (bad hex, remote or FD frames, odd spacing, non-ASCII, over-long
 lines...) goes through the streaming reader's own :func:`apest.canlog.parse_line`,
 so the rules live in one place. Times are exact: ``N / 10**d`` from the digits as
@@ -49,7 +50,9 @@ CHUNK_BYTES = 1 << 20
 MIN_GROUP = 8
 #: layouts tried per line length before the rest go line by line
 MAX_TEMPLATES = 4
-_MAX_EXACT = 1 << 53
+#: lines of one length that come in runs at least this long on average are copied
+#: run by run into one buffer; shorter runs are gathered word by word
+RUN_LINES = 64
 
 _Words = NDArray[np.uint64]
 _Buffer = bytes | bytearray
@@ -67,7 +70,7 @@ def _each(byte: int) -> np.uint64:
 _M7F, _M5F, _M80, _M0F, _M01 = _each(0x7F), _each(0x5F), _each(0x80), _each(0x0F), _each(0x01)
 _PAIRS = np.uint64(0x00FF00FF00FF00FF)
 _QUADS = np.uint64(0x0000FFFF0000FFFF)
-_LOW32 = np.uint64(0xFFFFFFFF)
+_HIGH32 = np.uint64(0xFFFFFFFF00000000)
 
 
 def _sh(bits: int) -> np.uint64:
@@ -137,31 +140,32 @@ def _const(byte: int) -> _Class:
 
 
 @dataclass(frozen=True)
-class _Check:
-    """Lane constants of one word's range test (see :func:`_parse_rows`)."""
+class _Word:
+    """One word to load and its range test (see :func:`_parse_rows`)."""
 
+    offset: int
     lo: np.uint64
     hi: np.uint64
-    letters: tuple[np.uint64, np.uint64] | None  # the same test of ``c & 0x5F`` for A..F
+    letters: tuple[np.uint64, np.uint64] | None  # the same test of ``c & 0x5F``, for A..F
 
 
 @dataclass(frozen=True)
-class _Piece:
-    """``size`` lanes of a value starting at lane ``lane`` of word ``word``."""
+class _Move:
+    """Lanes of word ``word`` shifted by ``lanes`` (left if positive), then masked."""
 
     word: int
-    lane: int
-    size: int
-    weight: int  # power of ten after the piece (digits) or byte offset (data)
+    lanes: int
+    mask: np.uint64 | None  # None: nothing else is left in the word
 
 
 @dataclass(frozen=True)
 class _Plan:
-    offsets: tuple[int, ...]  # load offsets within a line, one word each
-    checks: tuple[_Check, ...]
-    digits: tuple[_Piece, ...]
-    ident: _Piece
-    data: tuple[_Piece, ...]
+    """The words of one layout and where its values sit in them."""
+
+    words: tuple[_Word, ...]
+    digits: tuple[tuple[tuple[_Move, ...], int], ...]  # 8-digit groups and their power of ten
+    ident: _Move  # id nibbles in the top lanes
+    data: tuple[tuple[_Move, int], ...]  # data nibbles in the low lanes, and their bit shift
     frac_digits: int
     id_bits: int
     extended: bool
@@ -184,9 +188,20 @@ def _classes(lay: _Layout, width: int) -> list[_Class]:
     return cls
 
 
-def _split(start: int, stop: int) -> list[tuple[int, int]]:
+def _split(start: int, stop: int, from_right: bool) -> list[tuple[int, int]]:
     """``(start, size)`` pieces of at most 8 columns covering ``start..stop``."""
+    if from_right:
+        return [(max(start, b - 8), b - max(start, b - 8)) for b in range(stop, start, -8)][::-1]
     return [(a, min(8, stop - a)) for a in range(start, stop, 8)]
+
+
+def _move(word: int, lane: int, size: int, to: int, nibble: int = 0xFF) -> _Move:
+    """Lanes ``lane..lane+size`` of a word to ``to..to+size`` (the rest zero)."""
+    shift = to - lane
+    kept = range(max(0, shift), min(8, 8 + shift))  # lanes that still hold a byte
+    mask = _lanes([nibble if to <= i < to + size else 0 for i in range(8)])
+    clean = nibble == 0xFF and all(to <= i < to + size for i in kept)
+    return _Move(word, shift, None if clean else mask)
 
 
 @functools.lru_cache(maxsize=64)
@@ -194,63 +209,87 @@ def _plan(lay: _Layout, width: int) -> _Plan:
     """Words to load for lines of ``width`` bytes (``\\n`` included) of one layout.
 
     Each value piece (timestamp digits, id, data) sits in one word; each word checks
-    the columns no earlier word checks; a few more words check what is left.
+    the columns no earlier word checks; a few more words check what is left. Of a
+    few ways to cut the digits and to place the words, the one with fewest wins.
     """
+    options = [(a, b, c) for a in (False, True) for b in (False, True) for c in (False, True)]
+    return min((_plan_with(lay, width, *opt) for opt in options), key=lambda p: len(p.words))
+
+
+def _plan_with(
+    lay: _Layout, width: int, int_from_right: bool, frac_from_right: bool, leftmost: bool
+) -> _Plan:
     cls = _classes(lay, width)
     covered = [False] * width
-    offsets: list[int] = []
-    checks: list[_Check] = []
+    words: list[_Word] = []
 
     def load(o: int) -> int:
-        if o in offsets:
-            return offsets.index(o)
-        lanes = []
-        for col in range(o, o + 8):
-            lanes.append(_ANY if covered[col] else cls[col])
-            covered[col] = True
-        offsets.append(o)
-        letters = [hexdigit for _, _, hexdigit in lanes]
-        checks.append(
-            _Check(
+        for i, w in enumerate(words):
+            if w.offset == o:
+                return i
+        lanes = [_ANY if covered[c] else cls[c] for c in range(o, o + 8)]
+        covered[o : o + 8] = [True] * 8
+        hexdigit = [h for _, _, h in lanes]
+        words.append(
+            _Word(
+                o,
                 _lanes([0x80 - lo for lo, _, _ in lanes]),
                 _lanes([0x7F - hi for _, hi, _ in lanes]),
                 # an empty range (both bit 7 the same) in the lanes of no hex digit
-                (_lanes([0x3F * h for h in letters]), _lanes([0x39 * h for h in letters]))
-                if any(letters)
+                (_lanes([0x3F * h for h in hexdigit]), _lanes([0x39 * h for h in hexdigit]))
+                if any(hexdigit)
                 else None,
             )
         )
-        return len(offsets) - 1
+        return len(words) - 1
 
-    def gain(o: int) -> int:
-        return 99 if o in offsets else sum(not covered[c] for c in range(o, o + 8))
+    def best(choices: range) -> int:
+        def gain(o: int) -> tuple[int, int]:
+            new = 99 if any(w.offset == o for w in words) else width - sum(covered[o : o + 8])
+            return new, -o if leftmost else o
+
+        return max(choices, key=gain)
 
     def place(a: int, size: int) -> tuple[int, int]:
-        choices = range(max(0, a + size - 8), min(a, width - 8) + 1)
-        o = max(choices, key=lambda o: (gain(o), o))
+        """(word, first lane) of the piece of ``size`` columns at ``a``."""
+        o = best(range(max(0, a + size - 8), min(a, width - 8) + 1))
         return load(o), a - o
 
-    n_digits = lay.close - 2
-    digits = []
-    seen = 0
-    for a, size in [*_split(1, lay.dot), *_split(lay.dot + 1, lay.close)]:
-        seen += size
-        digits.append(_Piece(*place(a, size), size, n_digits - seen))
-    ident = _Piece(*place(lay.space2 + 1, lay.id_len), lay.id_len, 0)
-    data = [
-        _Piece(*place(a, size), size, (a - lay.sharp - 1) // 2)
-        for a, size in _split(lay.sharp + 1, width - 1)
+    cuts = [
+        *_split(1, lay.dot, int_from_right),
+        *_split(lay.dot + 1, lay.close, frac_from_right),
     ]
+    placed = [(*place(a, size), size) for a, size in cuts]
+    ident_at = place(lay.space2 + 1, lay.id_len)
+    data_cuts = _split(lay.sharp + 1, width - 1, False)
+    data_at = [place(a, size) for a, size in data_cuts]
     while not all(covered):
         u = covered.index(False)
-        o = max(range(max(0, u - 7), min(u, width - 8) + 1), key=gain)
-        load(o)
+        load(best(range(max(0, u - 7), min(u, width - 8) + 1)))
+    # consecutive digit pieces packed into words of at most 8 digits, the last one full
+    groups: list[list[tuple[int, int, int]]] = []
+    for pc in reversed(placed):
+        if groups and sum(s for _, _, s in groups[-1]) + pc[2] <= 8:
+            groups[-1].insert(0, pc)
+        else:
+            groups.append([pc])
+    digits = []
+    after = 0
+    for group in groups:  # from the last digits on
+        moves, end = [], 8
+        for w, lane, size in reversed(group):
+            end -= size
+            moves.append(_move(w, lane, size, end, 0x0F))
+        digits.append((tuple(moves), after))
+        after += sum(s for _, _, s in group)
     return _Plan(
-        tuple(offsets),
-        tuple(checks),
+        tuple(words),
         tuple(digits),
-        ident,
-        tuple(data),
+        _move(*ident_at, lay.id_len, 8 - lay.id_len),
+        tuple(
+            (_move(w, lane, size, 0), 4 * (a - lay.sharp - 1))
+            for (w, lane), (a, size) in zip(data_at, data_cuts, strict=True)
+        ),
         lay.close - lay.dot - 1,
         29 if lay.id_len == 8 else 11,
         lay.id_len == 8,
@@ -260,108 +299,157 @@ def _plan(lay: _Layout, width: int) -> _Plan:
 
 # -- SWAR on uint64 words: eight characters per integer operation ----------------------
 
+_Load = Callable[[int], _Words]
 
-def _decimal(x: _Words, pc: _Piece) -> _Words:
-    """The value of ``pc.size`` decimal digits (ASCII, most significant first)."""
-    width = next(p for p in (1, 2, 4, 8) if p >= pc.size)
-    s = 8 * (width - pc.size - pc.lane)
-    y = x << _sh(s) if s > 0 else x >> _sh(-s) if s < 0 else x
-    y = y & _lanes([0x0F if width - pc.size <= i < width else 0 for i in range(8)])
-    if width >= 2:
-        y = (y * np.uint64(10) + (y >> _sh(8))) & _PAIRS
-    if width >= 4:
-        y = (y * np.uint64(100) + (y >> _sh(16))) & _QUADS
-    if width >= 8:
-        y = (y * np.uint64(10000) + (y >> _sh(32))) & _LOW32
+
+def _apply(x: _Words, mv: _Move) -> _Words:
+    """``x`` moved as ``mv`` says; ``x`` itself if there is nothing to do (never changed)."""
+    if mv.lanes > 0:
+        y = x << _sh(8 * mv.lanes)
+    elif mv.lanes < 0:
+        y = x >> _sh(-8 * mv.lanes)
+    elif mv.mask is not None:
+        return x & mv.mask
+    else:
+        return x
+    if mv.mask is not None:
+        y &= mv.mask
     return y
 
 
-def _nibbles(x: _Words) -> _Words:
-    """Each hex character's value in its lane (garbage where it is no hex digit)."""
-    return (x & _M0F) + ((x >> _sh(6)) & _M01) * np.uint64(9)
+def _step(x: _Words, mul: int, shift: int, mask: np.uint64 | None = None) -> _Words:
+    """``x = (x * mul) >> shift & mask``, in place: one SWAR step, lanes pairwise."""
+    x *= np.uint64(mul)
+    x >>= _sh(shift)
+    if mask is not None:
+        x &= mask
+    return x
 
 
-def _big_endian(v: _Words, pc: _Piece) -> _Words:
-    """The number written by ``pc.size`` hex nibbles, the first the most significant."""
-    to = 8 - pc.size
-    s = 8 * (to - pc.lane)
-    y = v << _sh(s) if s > 0 else v >> _sh(-s) if s < 0 else v
-    if pc.lane and pc.size < 8:
-        y = y & ~_lanes([0xFF] * to)
-    p = ((y << _sh(4)) | (y >> _sh(8))) & _PAIRS
-    q = ((p << _sh(8)) | (p >> _sh(16))) & _QUADS
-    return ((q << _sh(16)) | (q >> _sh(32))) & _LOW32
+def _decimal(d: _Words) -> _Words:
+    """The number written by 8 decimal digits in lanes ``0..7`` (in place).
+
+    Each step puts ``10 * left + right`` of two neighbours (``100 * ...`` of two
+    pairs, ...) in the upper one and shifts it down; no lane carries.
+    """
+    _step(d, 1 + (10 << 8), 8, _PAIRS)
+    _step(d, 1 + (100 << 16), 16, _QUADS)
+    return _step(d, 1 + (10000 << 32), 32)
 
 
-def _little_endian(v: _Words, pc: _Piece) -> _Words:
-    """The bytes written as ``pc.size`` hex nibbles, as a little-endian integer."""
-    y = v >> _sh(8 * pc.lane) if pc.lane else v
-    if pc.lane + pc.size < 8:
-        y = y & _lanes([0xFF] * pc.size)
-    p = ((y << _sh(4)) | (y >> _sh(8))) & _PAIRS
-    q = (p | (p >> _sh(8))) & _QUADS
-    return (q | (q >> _sh(16))) & _LOW32
+def _bytes_of(v: _Words) -> _Words:
+    """New: the 4 bytes of 8 nibbles in lanes ``0..7`` (the high one first), in 16-bit lanes."""
+    return _step(v * np.uint64(1 + (16 << 8)), 1, 8, _PAIRS)
 
 
 def _parse_rows(
-    load: Callable[[int], _Words], plan: _Plan
+    load: _Load, plan: _Plan, plain: bool
 ) -> tuple[NDArray[np.bool_], _Words, _Words, _Words]:
     """(fits, N, id, payload) of lines of one layout; ``load(o)`` gives their words at ``o``.
 
-    A lane ``c`` passes when ``lo <= c & 0x7F <= hi`` (bit 7 of ``(c&0x7F) + 0x80-lo``
-    differs from that of ``(c&0x7F) + 0x7F-hi``; no lane carries), or for hex digits
-    when ``c & 0x5F`` is a letter ``A..F``; and every byte must be ASCII.
+    A word holds 8 bytes of a line, little-endian (byte ``b`` in lane ``b``). A lane
+    ``c`` passes when ``lo <= c <= hi`` (bit 7 of ``c + 0x80 - lo`` differs from
+    that of ``c + 0x7F - hi``: no lane carries as long as ``c < 0x80``), or for hex
+    digits when ``c & 0x5F`` is in ``A..F``. ``plain``: every byte is known to be
+    ASCII; else ``c & 0x7F`` is tested and bit 7 of every byte checked. Digits and
+    hex nibbles (``(c & 15) + 9 * bit 6``): three multiply-shift steps per 8.
     """
-    words = [load(o) for o in plan.offsets]
+    words = [load(w.offset) for w in plan.words]
     good: _Words | None = None
-    ascii_ = np.zeros_like(words[0])
-    for x, ck in zip(words, plan.checks, strict=True):
-        m = x & _M7F
-        ok = (m + ck.lo) ^ (m + ck.hi)
-        if ck.letters is not None:
-            m5 = x & _M5F
-            ok |= (m5 + ck.letters[0]) ^ (m5 + ck.letters[1])
-        good = ok if good is None else good & ok
-        ascii_ |= x
+    high = None if plain else np.zeros_like(words[0])
+    a, b, c = (np.empty_like(words[0]) for _ in range(3))
+    for x, w in zip(words, plan.words, strict=True):
+        if high is not None:
+            high |= x
+            x = np.bitwise_and(x, _M7F, out=c)
+        ok = np.add(x, w.lo, out=a if good is not None else None)
+        ok ^= np.add(x, w.hi, out=b)
+        if w.letters is not None:
+            m5 = np.bitwise_and(x, _M5F, out=b)
+            letter = np.add(m5, w.letters[0], out=c)
+            m5 += w.letters[1]
+            letter ^= m5
+            ok |= letter
+        if good is None:
+            good = ok
+        else:
+            good &= ok
     assert good is not None
+    fail = np.invert(good, out=good)
+    if high is not None:
+        fail |= high
+    fail &= _M80
     num: _Words | None = None
-    for pc in plan.digits:
-        val = _decimal(words[pc.word], pc)
-        if pc.weight:
-            val = val * np.uint64(10**pc.weight)
-        num = val if num is None else num + val
+    for moves, power in plan.digits:  # each move is masked: d is a new array
+        d = _apply(words[moves[0].word], moves[0])
+        for mv in moves[1:]:
+            d |= _apply(words[mv.word], mv)
+        _decimal(d)
+        if power:
+            d *= np.uint64(10**power)
+        if num is None:
+            num = d
+        else:
+            num += d
     assert num is not None
-    nibbles = {
-        w: _nibbles(words[w]) for w in sorted({plan.ident.word, *(p.word for p in plan.data)})
-    }
-    ident = _big_endian(nibbles[plan.ident.word], plan.ident)
-    payload = np.zeros_like(num)
-    for pc in plan.data:
-        val = _little_endian(nibbles[pc.word], pc)
-        payload |= val << _sh(8 * pc.weight) if pc.weight else val
-    fail = (~good | ascii_) & _M80
-    fail |= num >> _sh(53)
-    fail |= ident >> _sh(plan.id_bits)
+    nibbles: dict[int, _Words] = {}
+    for i in {plan.ident.word, *(mv.word for mv, _ in plan.data)}:
+        x = words[i]
+        v = x >> _sh(6)
+        v &= _M01
+        v *= np.uint64(9)
+        v += np.bitwise_and(x, _M0F, out=a)
+        nibbles[i] = v
+    # the id: bytes big-endian, 16-bit pairs then the two halves (no lane carries)
+    ident = _bytes_of(_apply(nibbles[plan.ident.word], plan.ident))
+    _step(ident, (1 << 24) + 1, 16, _QUADS)
+    _step(ident, (1 << 48) + 1, 32)
+    # the data: bytes little-endian, then both 16-bit halves up to bits 32..63
+    payload: _Words | None = None
+    for mv, shift in plan.data:
+        r = _step(_bytes_of(_apply(nibbles[mv.word], mv)), (1 << 8) + 1, 8, _QUADS)
+        r *= np.uint64((1 << 16) + (1 << 32))
+        if shift:
+            r &= _HIGH32
+        else:
+            r >>= _sh(32)
+        if payload is None:
+            payload = r
+        else:
+            payload |= r
+    if payload is None:
+        payload = np.zeros_like(num)
+    fail |= np.right_shift(num, _sh(53), out=a)  # N / 10**d is exact below 2**53
+    fail |= np.right_shift(ident, _sh(plan.id_bits), out=a)
     return fail == 0, num, ident, payload
 
 
-def _strided(buf: _Buffer, start: int, n: int, width: int) -> Callable[[int], _Words]:
+def _strided(buf: _Buffer, start: int, n: int, width: int) -> _Load:
+    """Words of ``n`` lines of ``width`` bytes from ``buf[start:]``, read in place."""
+
     def load(o: int) -> _Words:
         view: _Words = np.ndarray((n,), "<u8", buffer=buf, offset=start + o, strides=(width,))
-        return view.copy()
+        return view.astype(np.uint64)
 
     return load
 
 
-def _gathered(
-    buf: _Buffer, start: int, size: int, rows: NDArray[np.int64]
-) -> Callable[[int], _Words]:
+def _gathered(buf: _Buffer, start: int, size: int, rows: NDArray[np.int64]) -> _Load:
+    """Words of the lines starting at ``rows`` within ``buf[start : start + size]``."""
     sliding: _Words = np.ndarray((size - 7,), "<u8", buffer=buf, offset=start, strides=(1,))
 
     def load(o: int) -> _Words:
-        return sliding[rows + o]
+        return np.asarray(sliding[rows + o], dtype=np.uint64)
 
     return load
+
+
+def _plain(buf: _Buffer, start: int, end: int) -> bool:
+    """True if ``buf[start:end]`` is all ASCII (one OR over its 8-byte words)."""
+    n = (end - start) // 8
+    words: _Words = np.ndarray((n,), "<u8", buffer=buf, offset=start)
+    tail = bytes(buf[start + 8 * n : end])
+    return not (int(np.bitwise_or.reduce(words)) & int(_M80)) and tail.isascii()
 
 
 # -- one chunk ---------------------------------------------------------------------------
@@ -420,14 +508,14 @@ def _times(num: _Words, plan: _Plan) -> NDArray[np.float64]:
 
 
 def _parse_uniform(
-    buf: _Buffer, start: int, n: int, width: int, first_lineno: int
+    buf: _Buffer, start: int, n: int, width: int, first_lineno: int, plain: bool
 ) -> tuple[Chunk, int] | None:
     """The chunk if its lines all have ``width`` bytes and nearly all fit one layout."""
     lay = _Layout.of(bytes(buf[start : start + width - 1]))
     if lay is None:
         return None
     plan = _plan(lay, width)
-    ok, num, ident, payload = _parse_rows(_strided(buf, start, n, width), plan)
+    ok, num, ident, payload = _parse_rows(_strided(buf, start, n, width), plan, plain)
     if ok.all():
         chunk = Chunk(
             _times(num, plan),
@@ -458,7 +546,35 @@ def _parse_uniform(
     return out.chunk(), n
 
 
-def _parse_general(buf: _Buffer, start: int, end: int, first_lineno: int) -> tuple[Chunk, int]:
+def _group_loader(
+    buf: _Buffer,
+    start: int,
+    size: int,
+    starts: NDArray[np.int64],
+    rows: NDArray[np.int64],
+    width: int,
+) -> _Load:
+    """Words of the lines ``rows`` (all ``width`` bytes long, ``\\n`` included).
+
+    Runs of neighbouring lines (most of a chunk with a few odd lines in it) are
+    copied into one buffer, one slice per run, and read as strided words; scattered
+    lines are gathered word by word.
+    """
+    breaks = np.flatnonzero(np.diff(rows) != 1) + 1
+    if (len(breaks) + 1) * RUN_LINES > len(rows):
+        return _gathered(buf, start, size, starts[rows])
+    firsts = np.concatenate(([0], breaks))
+    lasts = np.concatenate((breaks, [len(rows)]))
+    begin = start + starts[rows[firsts]]
+    stop = begin + (lasts - firsts) * width
+    view = memoryview(buf)
+    joined = b"".join(view[a:b] for a, b in zip(begin.tolist(), stop.tolist(), strict=True))
+    return _strided(joined, 0, len(rows), width)
+
+
+def _parse_general(
+    buf: _Buffer, start: int, end: int, first_lineno: int, plain: bool
+) -> tuple[Chunk, int]:
     """Lines grouped by length, each group parsed under up to MAX_TEMPLATES layouts."""
     size = end - start
     arr = np.frombuffer(buf, dtype=np.uint8, count=size, offset=start)
@@ -482,9 +598,8 @@ def _parse_general(buf: _Buffer, start: int, end: int, first_lineno: int) -> tup
             lay = _Layout.of(bytes(buf[s0 : s0 + length]))
             if lay is not None:
                 plan = _plan(lay, length + 1)
-                ok, num, ident, payload = _parse_rows(
-                    _gathered(buf, start, size, starts[todo]), plan
-                )
+                load = _group_loader(buf, start, size, starts, todo, length + 1)
+                ok, num, ident, payload = _parse_rows(load, plan, plain)
                 hit = todo[ok]
                 out.is_frame[hit] = True
                 done[hit] = True
@@ -507,11 +622,12 @@ def _parse(buf: _Buffer, start: int, end: int, first_lineno: int) -> tuple[Chunk
     """The chunk of ``buf[start:end]`` (complete ``\\n``-ended lines) and its line count."""
     width = buf.find(b"\n", start, end) + 1 - start
     size = end - start
+    plain = _plain(buf, start, end)
     if size % width == 0 and size // width >= MIN_GROUP and 8 <= width - 1 < LINE_LIMIT:
-        got = _parse_uniform(buf, start, size // width, width, first_lineno)
+        got = _parse_uniform(buf, start, size // width, width, first_lineno, plain)
         if got is not None:
             return got
-    return _parse_general(buf, start, end, first_lineno)
+    return _parse_general(buf, start, end, first_lineno, plain)
 
 
 def iter_chunks(path: Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[Chunk]:
@@ -520,43 +636,59 @@ def iter_chunks(path: Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[Chunk]:
     Lines end at ``\\n``, ``\\r\\n`` or ``\\r`` and blank lines are skipped, as
     :func:`apest.logformats.textio.iter_lines` does; a line of
     :data:`~apest.logformats.textio.LINE_LIMIT` characters or more is one bad line.
+
+    One buffer serves the whole file: the unfinished last line of a chunk moves to
+    its front and the next read lands right after it, so no chunk is copied.
     """
     chunk_bytes = max(chunk_bytes, 64)
     long_head = 4 * LINE_LIMIT  # bytes that surely hold LINE_LIMIT characters
+    most_pending = max(chunk_bytes, long_head)
+    buf = bytearray(most_pending + chunk_bytes + 2)  # + a held \r + a final \n
+    view = memoryview(buf)
     lineno = 1
-    pending = b""
-    held_cr = b""
+    n_pending = 0  # buf[:n_pending]: the start of a line (\r already translated)
+    held_cr = False  # the last read ended in \r: it may be half of a \r\n
     skipping: bytes | None = None  # head of an over-long line whose end is not read yet
     with open(path, "rb") as fh:
         while True:
-            data = fh.read(chunk_bytes)
-            eof = not data
-            data = held_cr + data
-            held_cr = b""
-            if data.endswith(b"\r") and not eof:
-                data, held_cr = data[:-1], b"\r"
-            if b"\r" in data:
-                data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
-            if skipping is not None:
-                cut = data.find(b"\n")
+            pos = n_pending
+            if held_cr:
+                buf[pos] = 0x0D
+                pos += 1
+            got = fh.readinto(view[pos : pos + chunk_bytes])
+            eof = not got
+            end = pos + got
+            held_cr = not eof and buf[end - 1] == 0x0D
+            if held_cr:
+                end -= 1
+            if buf.find(b"\r", n_pending, end) >= 0:
+                data = bytes(buf[n_pending:end]).replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+                end = n_pending + len(data)
+                buf[n_pending:end] = data
+            start = 0
+            if skipping is not None:  # then n_pending == 0
+                cut = buf.find(b"\n", 0, end)
                 if cut < 0 and not eof:
                     continue
                 text = skipping.decode("utf-8", errors="replace")[:LINE_LIMIT]
                 yield _empty([bad(lineno, text, _too_long())])
                 lineno += 1
                 skipping = None
-                data = data[cut + 1 :] if cut >= 0 else b""
-            buf = pending + data
-            if eof and buf and not buf.endswith(b"\n"):
-                buf += b"\n"
-            last = buf.rfind(b"\n")
-            pending = buf[last + 1 :]
+                start = cut + 1 if cut >= 0 else end
+            if eof and end > start and buf[end - 1] != 0x0A:
+                buf[end] = 0x0A
+                end += 1
+            last = buf.rfind(b"\n", start, end)
             if last >= 0:
-                chunk, n_lines = _parse(buf, 0, last + 1, lineno)
+                chunk, n_lines = _parse(buf, start, last + 1, lineno)
                 lineno += n_lines
                 yield chunk
-            if len(pending) > max(chunk_bytes, long_head):
-                skipping, pending = pending[:long_head], b""
+                start = last + 1
+            n_pending = end - start
+            if n_pending > most_pending:
+                skipping, n_pending = bytes(buf[start : start + long_head]), 0
+            elif n_pending:
+                buf[:n_pending] = buf[start:end]
             if eof:
                 return
 

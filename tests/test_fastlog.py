@@ -295,8 +295,12 @@ LAYOUTS = [
 
 
 @pytest.mark.parametrize("template", LAYOUTS)
-def test_every_byte_in_every_column(template: str) -> None:
-    """A row passes the word checks only if parse_line takes it, and then gives the same."""
+@pytest.mark.parametrize("plain", [False, True])
+def test_every_byte_in_every_column(template: str, plain: bool) -> None:
+    """A row passes the word checks only if parse_line takes it, and then gives the same.
+
+    ``plain``: the chunk is known to be ASCII (then no row holds a byte above 0x7F).
+    """
     row = template.encode()
     lay = fastlog._Layout.of(row)
     assert lay is not None
@@ -304,12 +308,12 @@ def test_every_byte_in_every_column(template: str) -> None:
     rows = [row]
     for col in range(len(row)):
         for b in range(256):
-            if b not in (0x0A, 0x0D):
+            if b not in (0x0A, 0x0D) and (b < 0x80 or not plain):
                 rows.append(row[:col] + bytes([b]) + row[col + 1 :])
     buf = b"".join(r + b"\n" for r in rows)
     plan = fastlog._plan(lay, width)
     load = fastlog._strided(buf, 0, len(rows), width)
-    ok, num, ident, payload = fastlog._parse_rows(load, plan)
+    ok, num, ident, payload = fastlog._parse_rows(load, plan, plain)
     t = fastlog._times(num, plan)
     passed = 0
     for i, r in enumerate(rows):
