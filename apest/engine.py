@@ -9,14 +9,17 @@ gives the estimates the live daemon gave.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import numpy.typing as npt
 
 from apest.codec import InputDecoder, OutputEncoder
 from apest.config import Config, ConfigError
-from apest.core.estimator import Estimator
+from apest.core.estimator import Estimator, Marks
 from apest.core.event import EventResult
 from apest.core.signals import VEHICLE_INPUTS
+from apest.core.wheel import Snapshot, WheelEstimator
 
 #: input groups of APEST_Status.StaleInputs / MissingInputs (bit -> inputs)
 STATUS_GROUPS: tuple[tuple[int, tuple[str, ...]], ...] = (
@@ -53,6 +56,7 @@ class Engine:
             (bit, [i for n, i in self.store.index.items() if n.startswith(prefixes)])
             for bit, prefixes in STATUS_GROUPS
         ]
+        self._encoded: dict[tuple[str, Snapshot, bool], Published] = {}
         self.t_start: float | None = None
         self.overruns = 0
         self.bus_errors = 0
@@ -74,40 +78,76 @@ class Engine:
         return events, frames
 
     def tick_many(
-        self, t: FloatArray, values: FloatArray, times: FloatArray
-    ) -> tuple[list[tuple[int, list[EventResult]]], int]:
+        self,
+        t: FloatArray,
+        values: FloatArray,
+        times: FloatArray,
+        at_row: Callable[[int], None] | None = None,
+    ) -> tuple[list[tuple[int, list[EventResult]]], int, list[tuple[int, list[Published]]]]:
         """:meth:`tick` at each ``t[i]`` with the store at ``values[i]``, ``times[i]``
-        (:meth:`Estimator.tick_many`): the events by row, and how many frames the
-        ticks publish (their contents are not built: the bulk replay only counts)."""
+        (:meth:`Estimator.tick_many`): the events by row, how many frames the ticks
+        publish, and, if ``at_row`` is given, the frames by row. ``at_row(i)`` sets the
+        store and the decoder's counters as they were at row i (the status frame
+        reads them); without it no frame is built, only counted."""
         if not len(t):
-            return [], 0
+            return [], 0, []
         if self.t_start is None:
             self.t_start = float(t[0])
-        k0 = self.estimator.ticks
-        events = self.estimator.tick_many(t, values, times)
-        k1 = self.estimator.ticks
+        est = self.estimator
+        k0 = est.ticks
+        marks = Marks.of(est) if at_row is not None else None
+        events = est.tick_many(t, values, times, marks)
+        k1 = est.ticks
 
         def multiples(every: int) -> int:
             return k1 // every - k0 // every
 
-        n_wheels = len(self.estimator.wheels)
-        return events, n_wheels * multiples(self._every_estimate) + multiples(self._every_status)
+        published = len(est.wheels) * multiples(self._every_estimate)
+        published += multiples(self._every_status)
+        if marks is None or at_row is None:
+            return events, published, []
+        k = k0 + 1 + np.arange(len(t))
+        on_estimate = k % self._every_estimate == 0
+        on_status = k % self._every_status == 0
+        f_rows = [np.array([r for r, _ in m]) for m in marks.filters]
+        s_rows = [np.array([r for r, _ in m]) for m in marks.stale]
+        frames: list[tuple[int, list[Published]]] = []
+        for i in np.flatnonzero(on_estimate | on_status).tolist():
+            out: list[Published] = []
+            if on_estimate[i]:
+                for n, w in enumerate(est.wheels):
+                    snap = marks.filters[n][int(np.searchsorted(f_rows[n], i, "right")) - 1][1]
+                    stale = marks.stale[n][int(np.searchsorted(s_rows[n], i, "right")) - 1][1]
+                    out.append(self._estimate_frame(w, snap, stale))
+            if on_status[i]:
+                at_row(i)
+                out.append(self.status_frame(float(t[i])))
+            frames.append((i, out))
+        return events, published, frames
 
     def estimate_frames(self) -> list[Published]:
-        enc = self.encoder
-        return [
-            enc.estimate(
+        return [self._estimate_frame(w, w.snapshot(), w.stale) for w in self.estimator.wheels]
+
+    def _estimate_frame(self, w: WheelEstimator, snap: Snapshot, stale: bool) -> Published:
+        """APEST_Estimate of a wheel in a given state (the same state encodes once)."""
+        key = (w.name, snap, stale)
+        frame = self._encoded.get(key)
+        if frame is None:
+            estimate, last_observed, count, spread, implausible = snap
+            frame = self.encoder.estimate(
                 w.name,
                 {
-                    "ApplicationPressure": w.filter.estimate,
-                    "LastObservedPressure": w.last_observed,
-                    "ObservationCount": w.filter.count,
-                    "EstimateSpread": w.filter.spread,
-                    "EstimateState": int(w.state),
+                    "ApplicationPressure": estimate,
+                    "LastObservedPressure": last_observed,
+                    "ObservationCount": count,
+                    "EstimateSpread": spread,
+                    "EstimateState": int(w.state_of(stale, implausible, count)),
                 },
             )
-            for w in self.estimator.wheels
-        ]
+            if len(self._encoded) > 4096:
+                self._encoded.clear()
+            self._encoded[key] = frame
+        return frame
 
     def input_masks(self, t: float) -> tuple[int, int]:
         """(stale, missing) bit masks of the input groups, for APEST_Status."""

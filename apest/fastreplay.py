@@ -42,7 +42,7 @@ from typing import TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from apest.canlog import Frame
+from apest.canlog import Frame, format_line
 from apest.codec import MessageDecoder
 from apest.config import Config
 from apest.core.event import EventResult
@@ -364,19 +364,34 @@ def replay_with(
     set_counters = filler.set_counters
     width, n_counters = len(store_values), len(_COUNTERS)
     run_tick = tick_runner(engine, result, out, channel, on_event)
-    # blocks of ticks at once, unless frames are written (their contents are per tick)
-    bulk = out is None and engine.estimator.bulk_ok
+    # blocks of ticks at once (Estimator.tick_many), where the core supports it
+    bulk = engine.estimator.bulk_ok
 
     def run_block(
-        at: NDArray[np.float64], vals: NDArray[np.float64], times: NDArray[np.float64]
+        at: NDArray[np.float64],
+        vals: NDArray[np.float64],
+        times: NDArray[np.float64],
+        counts: NDArray[np.int64] | None,
     ) -> None:
-        found, published = engine.tick_many(at, vals, times)
+        at_row: Callable[[int], None] | None = None
+        if out is not None and counts is not None:
+
+            def at_row(i: int) -> None:
+                store_values[:] = vals[i].tolist()
+                store_times[:] = times[i].tolist()
+                set_counters(counts[i].tolist())
+
+        found, published, frames = engine.tick_many(at, vals, times, at_row)
         result.published += published
         for _, evs in found:
             result.events.extend(evs)
             if on_event is not None:
                 for e in evs:
                     on_event(e)
+        if out is not None:
+            for i, row in frames:
+                stamp = float(at[i])
+                out.writelines(format_line(stamp, channel, c, d) + "\n" for c, d in row)
 
     clock = time.perf_counter
     spent = {"parse": 0.0, "decode_fill": 0.0, "ticks": 0.0}
@@ -401,12 +416,14 @@ def replay_with(
             if len(chunk):
                 lo, hi = min(lo, float(chunk.t.min())), max(hi, float(chunk.t.max()))
             ticks, bounds = sched.ticks_of(chunk.t)
-            vals, times, counts = filler.fill(chunk, bounds, per_tick_counters=not bulk)
+            per_tick = out is not None or not bulk  # the status frame reads the counters
+            vals, times, counts = filler.fill(chunk, bounds, per_tick_counters=per_tick)
             c2 = clock()
             spent["decode_fill"] += c2 - c1
-            if counts is None:
-                run_block(ticks, vals, times)
+            if bulk:
+                run_block(ticks, vals, times, counts)
             else:
+                assert counts is not None
                 # flat lists sliced per tick: a list per row would be as many GC-tracked
                 # objects, and the collections they trigger cost more than the fill
                 flat_v, flat_t = vals.ravel().tolist(), times.ravel().tolist()

@@ -28,7 +28,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from apest.codec import CompiledSignal, compile_signal
-from apest.config import BUILTIN_DBC, load_config
+from apest.config import BUILTIN_DBC, DATA_DIR, load_config, parse_config
 from apest.engine import Engine
 from apest.fastdecode import decode_array
 from apest.fastlog import iter_chunks
@@ -408,3 +408,17 @@ def test_schedule_equals_the_streaming_rules(steps: list[float], cuts: list[int]
         ticks, bounds = sched.ticks_of(np.array(ts[a:b]))
         got.extend(zip(ticks.tolist(), (a + bounds).tolist(), strict=True))
     assert got == expected
+
+
+@pytest.mark.parametrize(
+    "toml",
+    ['[estimator.derivative]\nmethod = "observer"\n', '[estimator.detector]\nmethod = "cusum"\n'],
+)
+def test_same_where_the_core_runs_tick_by_tick(drive: Path, tmp_path: Path, toml: str) -> None:
+    """The observer and the CUSUM have no block form: the fast path ticks them one by one."""
+    cfg = parse_config(toml, base_dir=DATA_DIR)
+    assert not Engine(cfg).estimator.bulk_ok
+    a = replay_log(drive, cfg, out_log=tmp_path / "a.frames")
+    b = fast_replay_log(drive, cfg, out_log=tmp_path / "b.frames")
+    assert json.dumps(a.report) == json.dumps(b.report)
+    assert (tmp_path / "a.frames").read_bytes() == (tmp_path / "b.frames").read_bytes()

@@ -22,6 +22,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Generator, Iterable
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -31,7 +32,7 @@ from apest.core.history import RawHistory, Window
 from apest.core.onset_fit import WheelFit, fit_steps
 from apest.core.params import EstimatorParams
 from apest.core.signals import VEHICLE_INPUTS, SignalStore, wheel_inputs
-from apest.core.wheel import WheelEstimator
+from apest.core.wheel import Snapshot, WheelEstimator
 
 #: gate reasons by the codes :meth:`Estimator.tick_many` works with (0: none)
 _REASONS: tuple[str | None, ...] = (
@@ -47,6 +48,28 @@ _REASONS: tuple[str | None, ...] = (
     "turning",
 )
 _CODE = {r: i for i, r in enumerate(_REASONS) if r is not None}
+
+
+@dataclass
+class Marks:
+    """Where, in a block of :meth:`Estimator.tick_many`, what each wheel publishes changed.
+
+    Per wheel: (row, :meth:`WheelEstimator.snapshot` after it) wherever an event
+    was emitted, and (row, stale after it) wherever staleness may have changed;
+    what the wheel publishes after any row is then the latest of each at or before it.
+    """
+
+    filters: list[list[tuple[int, Snapshot]]]
+    stale: list[list[tuple[int, bool]]]
+
+    @classmethod
+    def of(cls, est: Estimator) -> Marks:
+        """Empty marks with each wheel's state before the block (row -1)."""
+        return cls(
+            [[(-1, w.snapshot())] for w in est.wheels], [[(-1, w.stale)] for w in est.wheels]
+        )
+
+
 _Job = Generator[None, None, list[WheelFit | None]]
 
 FloatArray = npt.NDArray[np.float64]
@@ -101,6 +124,7 @@ class Estimator:
         self._driven = np.array([w.driven for w in params.wheels])
         # a running fit: its steps and the events it will settle, per wheel
         self._job: _Job | None = None
+        self._marks: Marks | None = None  # kept during tick_many only
         self._job_events: list[list[EventResult]] = []
 
     def _input_problem(self, i: int, t: float) -> str | None:
@@ -251,19 +275,25 @@ class Estimator:
         return all(w.bulk_ok for w in self.wheels)
 
     def tick_many(
-        self, t: FloatArray, values: FloatArray, times: FloatArray
+        self,
+        t: FloatArray,
+        values: FloatArray,
+        times: FloatArray,
+        marks: Marks | None = None,
     ) -> list[tuple[int, list[EventResult]]]:
         """:meth:`tick` at each ``t[i]`` with the store holding ``values[i]``, ``times[i]``.
 
         Bit for bit what the ticks one by one give (events, learned state, the state
         the next tick starts from), but per wheel the samples between events run as
         arrays. Returns (row, the events of that tick), in the ticks' order. The store
-        is left as it was: the caller sets it.
+        is left as it was: the caller sets it. ``marks``, if given, receives where
+        what each wheel publishes changed (:class:`Marks`).
         """
         n_rows = len(t)
         found: list[tuple[int, int, list[EventResult]]] = []  # (row, order, events)
         if n_rows == 0:
             return []
+        self._marks = marks
         hard, soft = self._gate_codes(t, values, times)
         braking_raw = np.any(values[:, self._press] > self._thr, axis=1)
         in_event = np.zeros(n_rows + 1, dtype=np.int64)
@@ -280,17 +310,22 @@ class Estimator:
             edges = np.flatnonzero(np.diff(fresh.astype(np.int8))) + 1
             bounds = [0, *edges.tolist(), n_rows]
             for a, b in itertools.pairwise(bounds):
+                if marks is not None:
+                    marks.stale[n].append((a, not fresh[a]))
                 if not fresh[a]:
                     out: list[EventResult] = []
                     wheel.go_stale(float(t[a]), out)
                     if out:
                         found.append((a, n, out))
+                        self._mark(a, n)
                     continue
                 blk = wheel.update_many(
                     v[a:b], tv[a:b], p[a:b], tp[a:b], hard[a:b], wsoft[a:b],
                     braking_raw[a:b], _REASONS,
                 )  # fmt: skip
                 found.extend((a + q, n, evs) for q, evs in blk.events)
+                if marks is not None:
+                    marks.filters[n].extend((a + q, snap) for q, snap in blk.marks)
                 arrivals[n].extend(a + q for q in blk.pending_at)
                 for q0, q1 in blk.spans:
                     in_event[a + q0] += 1
@@ -299,6 +334,7 @@ class Estimator:
             busy = np.cumsum(in_event[:n_rows]) > 0
             found.extend(self._fits_many(t, values, times, busy, arrivals))
         self.ticks += n_rows
+        self._marks = None
         found.sort(key=lambda x: (x[0], x[1]))
         merged: list[tuple[int, list[EventResult]]] = []
         for row, _, evs in found:
@@ -307,6 +343,12 @@ class Estimator:
             else:
                 merged.append((row, list(evs)))
         return merged
+
+    def _mark(self, row: int, wheel: int | None = None) -> None:
+        """Note what a wheel (None: every wheel) publishes after ``row``, if marks are kept."""
+        if self._marks is not None:
+            for n in range(len(self.wheels)) if wheel is None else (wheel,):
+                self._marks.filters[n].append((row, self.wheels[n].snapshot()))
 
     def _problem_codes(
         self, i: int, t: FloatArray, values: FloatArray, times: FloatArray
@@ -376,6 +418,7 @@ class Estimator:
             self._settle(fits, out)
             if out:
                 found.append((row, n_wheels, out))
+                self._mark(row)
 
         row = 0
         if self._job is not None:
@@ -408,6 +451,7 @@ class Estimator:
             if self._job is None:  # settled at once
                 if out:
                     found.append((row, n_wheels, out))
+                    self._mark(row)
                 row += 1
                 continue
             fits, yields = _drain(self._job)

@@ -47,6 +47,10 @@ IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
 
+#: see :meth:`WheelEstimator.snapshot`
+Snapshot = tuple[float, float | None, int, float, int]
+
+
 @dataclass
 class WheelBlock:
     """What :meth:`WheelEstimator.update_many` did, by sample index within the block."""
@@ -57,6 +61,8 @@ class WheelBlock:
     pending_at: list[int] = field(default_factory=list)
     #: [first, end) samples after which the wheel is inside an event (end = len: still in one)
     spans: list[tuple[int, int]] = field(default_factory=list)
+    #: (sample, :meth:`WheelEstimator.snapshot` after it) where an event was emitted
+    marks: list[tuple[int, Snapshot]] = field(default_factory=list)
 
 
 class WheelEstimator:
@@ -170,14 +176,23 @@ class WheelEstimator:
 
     @property
     def state(self) -> WheelState:
-        if self.stale:
+        return self.state_of(self.stale, self._implausible, self.filter.count)
+
+    def state_of(self, stale: bool, implausible: int, count: int) -> WheelState:
+        """The state a wheel with these flags and counts is in."""
+        if stale:
             return WheelState.STALE
-        if self._implausible >= self._fault_after:
+        if implausible >= self._fault_after:
             return WheelState.FAULT
-        n = self.filter.count
-        if n == 0:
+        if count == 0:
             return WheelState.INIT
-        return WheelState.LEARNING if n < self._min_valid else WheelState.VALID
+        return WheelState.LEARNING if count < self._min_valid else WheelState.VALID
+
+    def snapshot(self) -> Snapshot:
+        """What the wheel publishes, but for staleness: (estimate, last observed, count,
+        spread, implausible observations in a row)."""
+        f = self.filter
+        return f.estimate, self.last_observed, f.count, f.spread, self._implausible
 
     @property
     def estimate(self) -> float:
@@ -411,6 +426,7 @@ class WheelEstimator:
                 last_bite = qf + e
             if out:
                 block.events.append((qf + e, out))
+                block.marks.append((qf + e, self.snapshot()))
             if self.pending is not None and len(self.pending) > queued:
                 block.pending_at.append(qf + e)
             block.spans.append((qf + span_from, qf + e))
