@@ -24,17 +24,18 @@ makes no force (eq. 8), above it force and slip grow linearly with the hinge
 
 For fixed thetas all of it is linear in (c, Q, B0, a0, S, R, K, G); the thetas are
 found by coordinate descent, each wheel's scored over a whole grid at once (the
-residual after projecting out the other columns, :func:`_profile`), then refined.
-Pressures are first reconstructed below the truncation step
+residual after projecting out the other columns, :meth:`_Design.profile`), then
+refined. Pressures are first reconstructed below the truncation step
 (:mod:`apest.core.dequantize`). The curvature of the residual profile gives each
 theta's variance, which the variance-aware filter uses.
 
 The fit is pure numpy on arrays the estimator buffered; it runs once per
-braking event, not per tick.
+braking event, not per tick, in about a millisecond.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Generator
 from dataclasses import dataclass
 
@@ -65,132 +66,310 @@ def _block_mean(x: FloatArray, m: int) -> FloatArray:
     if m <= 1:
         return x
     n = x.shape[-1] // m
-    out: FloatArray = x[..., : n * m].reshape(*x.shape[:-1], n, m).mean(axis=-1)
+    out: FloatArray = np.add.reduce(x[..., : n * m].reshape(*x.shape[:-1], n, m), axis=-1) / m
     return out
 
 
-def _profile(base: FloatArray, u: FloatArray, cand: FloatArray) -> FloatArray:
-    """Residual sum of squares of ``u`` on [base, cand[c]] for every candidate c.
+def _orthonormal(a: FloatArray) -> FloatArray:
+    """An orthonormal basis of the span of ``a``'s columns (dependent columns dropped).
 
-    ``base`` (N x q) are the fixed columns; ``cand`` (C x N x r) holds r columns
-    per candidate (the r columns one theta drives). A candidate whose gains come
-    out negative is physically impossible (a brake cannot speed a wheel up) and
-    scores infinity.
+    >>> a = np.array([[1.0, 2.0, 0.0], [1.0, 2.0, 1.0], [1.0, 2.0, 2.0]])
+    >>> _orthonormal(a).shape                    # the second column repeats the first
+    (3, 2)
     """
-    q, _ = np.linalg.qr(base)
-    r0 = u - q @ (q.T @ u)
-    c, rows, r = cand.shape
-    x = cand.transpose(1, 0, 2).reshape(rows, c * r)  # one column per (candidate, slot)
-    xt = (x - q @ (q.T @ x)).reshape(rows, c, r)
-    b = np.tensordot(r0, xt, axes=(0, 0))  # c x r
-    m = np.empty((c, r, r))
-    for i in range(r):
-        for j in range(i, r):
-            m[:, i, j] = m[:, j, i] = np.einsum("nc,nc->c", xt[:, :, i], xt[:, :, j])
-    m += 1e-12 * np.eye(r)
-    coef = np.linalg.solve(m, b[..., None])[..., 0]
-    out: FloatArray = float(r0 @ r0) - np.einsum("cr,cr->c", b, coef)
-    return np.where(np.all(coef > 0.0, axis=1), out, np.inf)
+    norms = np.linalg.norm(a, axis=0)
+    keep = norms > 0.0
+    while True:
+        q, r = np.linalg.qr(a[:, keep])
+        indep = np.abs(np.diag(r)) > 1e-9 * norms[keep]
+        if indep.all():
+            out: FloatArray = q
+            return out
+        keep[np.flatnonzero(keep)[~indep]] = False
+
+
+@dataclass(frozen=True, slots=True)
+class _Columns:
+    """Braked wheels' two columns for some of their thetas.
+
+    ``feat[0]`` and ``feat[1]`` hold the features (:class:`_Design`) of a wheel's
+    slip column and of its share of the brake column; ``hh``, ``hi``, ``ii`` are
+    their products with each other (slip.slip and brake.brake with the ridge),
+    ``b_h`` and ``b_i`` their products with the residual r0 on the fixed columns.
+    The leading axes, (wheel, theta) or one wheel's (theta), are the same in all.
+    """
+
+    feat: FloatArray
+    hh: FloatArray
+    hi: FloatArray
+    ii: FloatArray
+    b_h: FloatArray
+    b_i: FloatArray
+
+    def wheel(self, b: int) -> _Columns:
+        """Wheel b's thetas (a view)."""
+        return _Columns(self.feat[:, b], *(getattr(self, f)[b] for f in _SCALARS))
+
+    def thetas(self, rows: list[int] | slice) -> _Columns:
+        """These thetas of every wheel (a copy)."""
+        feat = np.array(self.feat[:, :, rows])
+        return _Columns(feat, *(np.array(getattr(self, f)[:, rows]) for f in _SCALARS))
+
+    def put(self, b: int, other: _Columns, i: int) -> None:
+        """Set wheel b's (only) theta to ``other``'s theta i."""
+        self.feat[:, b, 0] = other.feat[:, i]
+        for f in _SCALARS:
+            getattr(self, f)[b, 0] = getattr(other, f)[i]
+
+
+_SCALARS = ("hh", "hi", "ii", "b_h", "b_i")
 
 
 class _Design:
-    """The event's two streams of equations and their columns (see the module doc)."""
+    """The event's two streams of equations, reduced to small features (module doc).
+
+    The columns the thetas drive are the braked wheels' slip columns, wheel k's
+    with relative part contrast[:, k] (outer) hb_k and body part -wb hb_k / n
+    (hb_k: the block means of wheel k's hinge, times vbar), and the shared brake
+    column, body rows only, -wb times the summed block means of the hinge
+    integrals: each is one nb-long vector u with fixed weights in the two streams.
+    The fixed columns are relative (a wheel's intercept, the driven wheels'
+    torque) or body columns (1, t, the integrals of torque and slope), so the
+    projection that removes them splits too: in the relative rows it centres u
+    and removes its part along the centred torque, in the body rows it removes
+    u's part in the span of the body columns.
+
+    So each column becomes one feature vector [centred u | projected u | u . the
+    centred torque], in coordinates in which the projected columns' inner
+    products (the normal matrix M) are dot products weighted by ``mask`` (the
+    relative parts of two wheels' slips meet with weight -1/n, of one wheel's
+    with 1 - 1/n) and their products with the residual r0 on the fixed columns
+    (b) are dot products with r0's own coordinates. A score never builds a
+    column of the full length. The hinges are zero before the first pressure
+    above zero, so the coordinates are the blocks from there on (``on``) and one
+    or a few for the blocks before.
+    """
 
     def __init__(
         self,
         t: FloatArray,
         speeds: FloatArray,
         p_hat: FloatArray,
-        braked: list[int],
         params: OnsetParams,
         torque: FloatArray | None,
         driven: BoolArray | None,
         slope: FloatArray | None,
     ) -> None:
+        """``p_hat``: the braked wheels' pressures only (row b: the b-th braked wheel)."""
         n = speeds.shape[0]
         m = params.downsample
-        self.n, self.m, self.braked, self.wb = n, m, braked, params.body_weight
-        self.p = p_hat
-        self.dt = np.diff(t, prepend=t[0])
-        vbar_full = speeds.mean(axis=0)
+        wb = params.body_weight
+        self.m, self.n = m, n
+        dt = np.diff(t, prepend=t[0])
+        nb = t.size // m
+        vbar_full = np.add.reduce(speeds, axis=0) / n
         y = _block_mean(speeds - vbar_full, m)  # n x nb relative streams
-        self.vbar = _block_mean(vbar_full, m)
-        self.nb = nb = self.vbar.size
-        self.split = n * nb
-        self.rows = n * nb + nb
-        self.target = np.concatenate([y.reshape(-1), self.wb * self.vbar])
-        cols = [self._stack(np.outer(np.eye(n)[j], np.ones(nb)), None) for j in range(n)]
-        cols += [self._stack(None, np.ones(nb)), self._stack(None, _block_mean(t - t[0], m))]
+        # the block means of vbar, t, and of the running integrals of torque and slope
+        series = [vbar_full, t - t[0]]
         if torque is not None:
-            cols.append(self._stack(None, _block_mean(np.cumsum(torque * self.dt), m)))
-            if driven is not None and np.any(driven):
-                d = driven.astype(float) - driven.mean()
-                cols.append(self._stack(np.outer(d, _block_mean(torque, m)), None))
+            series += [np.cumsum(torque * dt), torque]
         if slope is not None:
-            cols.append(self._stack(None, _block_mean(np.cumsum(slope * self.dt), m)))
-        self.fixed = np.stack(cols, axis=1)
-        self.contrast = 1.0 / n - np.eye(n)  # (j, k): 1/n - [j == k]
+            series.append(np.cumsum(slope * dt))
+        means = _block_mean(np.stack(series), m)
+        vbar = means[0]
+        body = [np.ones(nb), means[1]]
+        if torque is not None:
+            body.append(means[2])
+        if slope is not None:
+            body.append(means[-1])
+        self.nb, self.rows = nb, n * nb + nb
+        self.n_fixed = n + len(body)  # with the intercepts (and the driven torque, below)
+        qb = _orthonormal(np.column_stack(body))
+        r0_body = wb * vbar - qb @ (qb.T @ (wb * vbar))
+        r0_rel = y - (np.add.reduce(y, axis=1) / nb)[:, None]
+        d_hat, tau = np.zeros(n), np.zeros(nb)
+        if torque is not None and driven is not None and np.any(driven):
+            self.n_fixed += 1
+            d = driven.astype(float) - driven.mean()
+            tau_b = means[3]
+            tau_c = tau_b - tau_b.sum() / nb  # the torque column less its part in the intercepts
+            nd, nt = math.sqrt(float(d @ d)), math.sqrt(float(tau_c @ tau_c))
+            if nd > 0.0 and nt > 1e-9 * math.sqrt(float(tau_b @ tau_b)):
+                d_hat, tau = d / nd, tau_c / nt
+                r0_rel -= np.outer(d_hat, tau) * float(d_hat @ r0_rel @ tau)
+        self.ss0 = float(np.sum(r0_rel * r0_rel) + r0_body @ r0_body)  # SS on the fixed alone
+        # the first block where a braked wheel's hinge can be nonzero (theta >= 0)
+        rise = np.flatnonzero(np.max(p_hat, axis=0) > 0.0)
+        b0 = min(int(rise[0]) // m, nb) if rise.size else 0
+        self.on = on = nb - b0
+        self.p = p_hat[:, b0 * m : nb * m]
+        # per block, three weightings of its m samples: the sum, the integral (dt), and the
+        # integral's block mean (sample r is in m - r of the block's m partial sums)
+        block_dt = dt[b0 * m : nb * m].reshape(on, m)
+        partial = np.arange(m, 0, -1) / m
+        self.weights = np.stack([np.ones((on, m)), block_dt, block_dt * partial], axis=1)
+        self.vbar_m = (vbar[b0:] / m)[:, None]
+        self.work = np.empty(0)
+        self.qb = qb[b0:]
+        self.qb_t = np.ascontiguousarray(self.qb.T)
+        # the blocks before: a centred u is -mean there (one coordinate, -sqrt(b0) mean),
+        # a projected u lies in span(qb[:b0]) = span(q_pre) (coordinates -r_pre qb' u)
+        if b0:
+            q_pre, r_pre = np.linalg.qr(qb[:b0])
+        else:
+            q_pre, r_pre = np.zeros((0, 0)), np.zeros((0, qb.shape[1]))
+        self.r_pre_t = -r_pre.T
+        self.sqrt_b0 = float(np.sqrt(b0))
+        # the feature vector: [centred u (on + 1) | projected u (on + k) | u . tau]
+        self.rel = on + 1
+        self.body = slice(self.rel, self.rel + on + r_pre.shape[0])
+        self.width = self.body.stop + 1
+        self.mask = np.ones(self.width)  # weights of a dot product of two wheels' features
+        self.mask[: self.rel] = -1.0 / n
+        self.mask[-1] = -1.0
+        self.tau = tau[b0:]
+        self.d_hat = d_hat
+        self.w_kinds = np.array([-wb / n, -wb])[:, None, None]  # body weights: slip, brake
+        # r0 in the same coordinates (b = features . these); the relative part per wheel
+        pre = r0_rel[:, :b0].sum(axis=1, keepdims=True) / max(self.sqrt_b0, 1.0)
+        self.r0_rel = (1.0 / n - np.eye(n)) @ np.hstack([r0_rel[:, b0:], pre])
+        self.r0_body = np.concatenate([r0_body[b0:], q_pre.T @ r0_body[:b0]])
+        self.r0_tau = float(d_hat @ r0_rel @ tau)  # zero but for rounding
+        self.ridge = 1e-12
 
-    def _stack(self, rel: FloatArray | None, body: FloatArray | None) -> FloatArray:
-        col = np.zeros(self.rows)
-        if rel is not None:
-            col[: self.split] = rel.reshape(-1)
-        if body is not None:
-            col[self.split :] = self.wb * body
-        return col
+    def columns(self, wheels: list[int], ps: list[int], th: FloatArray) -> _Columns:
+        """The two columns of each braked wheel in ``wheels`` (``ps``: those wheels'
+        indices among all n) for each theta in ``th`` (C, or one row of C per wheel).
 
-    def slip(self, k: int, th: FloatArray) -> FloatArray:
-        """Wheel k's slip column for each theta in ``th``: C x rows (km/h per unit K)."""
-        hb = _block_mean(np.maximum(self.p[k][None, :] - th[:, None], 0.0), self.m) * self.vbar
-        c = th.size
-        col = np.zeros((c, self.rows))
-        col[:, : self.split] = np.einsum("j,ci->cji", self.contrast[:, k], hb).reshape(c, -1)
-        col[:, self.split :] = -self.wb * hb / self.n
-        return col
+        Time runs along the first axis of the hinge, so every sum over time is a
+        vector operation over the thetas; a block's mean of the running integral is
+        the sum of the blocks before plus its own samples, each weighted by how
+        many of the block's partial sums include it.
+        """
+        nw, on, m, c = len(wheels), self.on, self.m, th.shape[-1]
+        size = nw * on * m * c
+        if self.work.size < size:  # the hinges of every (wheel, theta), reused
+            self.work = np.empty(size)
+        h = self.work[:size].reshape(nw, on * m, c)
+        np.subtract(self.p[wheels][:, :, None], th.reshape(-1, 1, c), out=h)
+        np.maximum(h, 0.0, out=h)
+        s = np.matmul(self.weights, h.reshape(nw, on, m, c))  # nw x on x 3 x c
+        nc = nw * c
+        u = np.empty((2, nw, c, on))  # hb, then the block means of the integral
+        u[0] = (s[:, :, 0] * self.vbar_m).transpose(0, 2, 1)
+        u[1] = s[:, :, 2].transpose(0, 2, 1)
+        u[1, :, :, 1:] += np.cumsum(s[:, :-1, 1], axis=1).transpose(0, 2, 1)
+        u2 = u.reshape(2 * nc, on)
+        k = u2 @ self.qb
+        rel, body = self.rel, self.body
+        f = np.empty((2, nc, self.width))  # slip rows, then brake rows
+        hb = u2[:nc]
+        mean = hb.sum(axis=1) / self.nb
+        np.subtract(hb, mean[:, None], out=f[0, :, :on])
+        f[0, :, on] = -self.sqrt_b0 * mean
+        f[0, :, -1] = -np.repeat(self.d_hat[ps], c) * (hb @ self.tau)  # (1/n - e_k) . d_hat
+        fb = f[:, :, body].reshape(2 * nc, -1)
+        np.subtract(u2, k @ self.qb_t, out=fb[:, :on])
+        np.matmul(k, self.r_pre_t, out=fb[:, on:])
+        f[:, :, body] = fb.reshape(2, nc, -1) * self.w_kinds
+        f[1, :, :rel] = 0.0
+        f[1, :, -1] = 0.0
+        slip, brake = f[0], f[1, :, body]
+        hh = np.einsum("cl,cl->c", slip, slip * self.mask)  # -1/n |rho|^2 + ...
+        hh += np.einsum("cl,cl->c", slip[:, :rel], slip[:, :rel]) + self.ridge
+        hi = np.einsum("cl,cl->c", slip[:, body], brake)
+        ii = np.einsum("cl,cl->c", brake, brake) + self.ridge
+        r0 = np.repeat(self.r0_rel[ps], c, axis=0)
+        b_h = np.einsum("cl,cl->c", slip[:, :rel], r0) + slip[:, body] @ self.r0_body
+        b_h -= slip[:, -1] * self.r0_tau
+        b_i = brake @ self.r0_body
+        lead = (nw, c)
+        return _Columns(
+            f.reshape(2, nw, c, -1),
+            *(x.reshape(lead) for x in (hh, hi, ii, b_h, b_i)),
+        )
 
-    def integral(self, k: int, th: FloatArray) -> FloatArray:
-        """Block means of the running integral of wheel k's hinge: C x nb (bar s)."""
-        h = np.maximum(self.p[k][None, :] - th[:, None], 0.0)
-        out: FloatArray = _block_mean(np.cumsum(h * self.dt, axis=1), self.m)
+    def full(self, cols: _Columns, keep: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """SS and gains (K..., G) with every braked wheel's theta given, for C candidates.
+
+        ``cols`` holds each braked wheel's columns per candidate (B x C, or B x 1 for
+        the same columns in all); a candidate's wheel b takes part as ``keep[c, b]``
+        (1, or 0: no brake at all).
+        """
+        c, nbr = keep.shape
+        kt = keep.T  # B x C
+        slip = (cols.feat[0] * kt[:, :, None]).transpose(1, 0, 2)  # C x B x L
+        brake = (cols.feat[1] * kt[:, :, None]).sum(axis=0)  # C x L: the brake column
+        m = np.empty((c, nbr + 1, nbr + 1))
+        m[:, :nbr, :nbr] = np.matmul(slip * self.mask, slip.transpose(0, 2, 1))
+        diag = np.arange(nbr)
+        m[:, diag, diag] = (cols.hh * kt + (1.0 - kt) * self.ridge).T  # (with the ridge)
+        m[:, :nbr, nbr] = m[:, nbr, :nbr] = np.einsum("cbl,cl->cb", slip, brake)
+        m[:, nbr, nbr] = np.einsum("cl,cl->c", brake, brake) + self.ridge
+        b = np.empty((c, nbr + 1))
+        b[:, :nbr] = (cols.b_h * kt).T
+        b[:, nbr] = (cols.b_i * kt).sum(axis=0)
+        coef: FloatArray = np.linalg.solve(m, b[..., None])[..., 0]
+        ss: FloatArray = self.ss0 - np.einsum("cs,cs->c", b, coef)
+        return ss, coef
+
+    def others(
+        self, pos: int, cur: _Columns
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The other braked wheels' columns at their thetas (``cur``, row b: braked wheel
+        b), eliminated for wheel ``pos``'s profiles (:meth:`profile`).
+
+        Returns ``psi`` (L x (f + 1)), ``g`` (f x (f + 1)) and ``off`` (2 x 1 x f): a
+        candidate's slip and brake features times psi are their products with the
+        f other slips (plus ``off``: the others' share of the brake column, rest)
+        and with rest; those times g, the same times M^-1 (the other slips' normal
+        matrix) and M^-1 b. ``const``: [rest . r0, rest . rest, b' M^-1 b].
+        """
+        f = [i for i in range(cur.hh.shape[0]) if i != pos]
+        nf = len(f)
+        slip: FloatArray = cur.feat[0, f, 0]
+        rest: FloatArray = cur.feat[1, f, 0].sum(axis=0)
+        psi = np.empty((self.width, nf + 1))
+        psi[:, :nf] = (slip * self.mask).T
+        psi[:, nf] = rest
+        a: FloatArray = slip @ psi  # the other slips' normal matrix, then products with rest
+        a[range(nf), range(nf)] = cur.hh[f, 0]
+        b_f = cur.b_h[f, 0]
+        g = a  # (no other slips: an empty elimination)
+        if nf:
+            g = np.linalg.solve(a[:, :nf], np.column_stack([np.eye(nf), b_f])).astype(np.float64)
+        off = np.zeros((2, 1, nf))
+        off[1, 0] = a[:, nf]
+        const = [float(cur.b_i[f, 0].sum()), float(rest @ rest), float(b_f @ g[:, nf])]
+        return psi, g, off, np.array(const)
+
+    def profile(
+        self, cand: _Columns, psi: FloatArray, g: FloatArray, off: FloatArray, const: FloatArray
+    ) -> FloatArray:
+        """SS for each of ``cand``'s thetas of one wheel, the others fixed (:meth:`others`).
+
+        Only that wheel's slip column and the brake column change with its theta:
+        the other slips are eliminated (a Schur complement) and the 2 x 2 normal
+        equations of the two are solved in closed form. A candidate whose two gains
+        are not both positive is physically impossible (a brake cannot speed a
+        wheel up) and scores infinity.
+        """
+        nf, c = psi.shape[1] - 1, cand.hh.size
+        x = (cand.feat.reshape(2 * c, -1) @ psi).reshape(2, c, nf + 1)
+        y = x[:, :, :nf] + off  # products with the other slips (slip; brake)
+        v = y @ g  # y M^-1, then y M^-1 b
+        e = np.einsum("acf,bcf->abc", v[:, :, :nf], y)
+        s_hh = cand.hh - e[0, 0]
+        s_hg = cand.hi + x[0, :, nf] - e[0, 1]
+        s_gg = cand.ii + 2.0 * x[1, :, nf] + const[1] - e[1, 1]
+        r_h = cand.b_h - v[0, :, nf]
+        r_g = cand.b_i + const[0] - v[1, :, nf]
+        det = s_hh * s_gg - s_hg * s_hg
+        k_h = (s_gg * r_h - s_hg * r_g) / det
+        k_g = (s_hh * r_g - s_hg * r_h) / det
+        ss = (self.ss0 - const[2]) - (k_h * r_h + k_g * r_g)
+        out: FloatArray = np.where((k_h > 0.0) & (k_g > 0.0), ss, np.inf)
         return out
-
-    def body(self, integ: FloatArray) -> FloatArray:
-        """The shared brake column (body rows only) for summed hinge integrals: C x rows."""
-        col = np.zeros((integ.shape[0], self.rows))
-        col[:, self.split :] = -self.wb * integ
-        return col
-
-    def candidates(self, k: int, th: FloatArray, theta: FloatArray) -> FloatArray:
-        """[slip_k, shared brake column] for each theta of wheel k, others at ``theta``."""
-        rest = sum(
-            (self.integral(o, theta[o : o + 1]) for o in self.braked if o != k),
-            np.zeros((1, self.nb)),
-        )
-        cand = np.zeros((th.size, self.rows, 2))
-        cand[:, :, 0] = self.slip(k, th)
-        cand[:, :, 1] = self.body(self.integral(k, th) + rest)
-        return cand
-
-    def base(self, k: int, theta: FloatArray) -> FloatArray:
-        """Fixed columns plus the other braked wheels' slip columns."""
-        others = [self.slip(o, theta[o : o + 1]).T for o in self.braked if o != k]
-        return np.hstack([self.fixed, *others]) if others else self.fixed
-
-    def solve(self, theta: FloatArray) -> tuple[float, FloatArray]:
-        """Residual sum of squares and coefficients for all thetas fixed."""
-        slips = [self.slip(k, theta[k : k + 1]).T for k in self.braked]
-        integ = sum(
-            (self.integral(k, theta[k : k + 1]) for k in self.braked), np.zeros((1, self.nb))
-        )
-        design = np.hstack([self.fixed, *slips, self.body(integ).T])
-        beta, *_ = np.linalg.lstsq(design, self.target, rcond=None)
-        resid = self.target - design @ beta
-        return float(resid @ resid), beta
-
-    def common_ss(self, th: float) -> float:
-        """SS with one theta shared by all braked wheels (inf if a gain is negative)."""
-        ss, beta = self.solve(np.full(self.n, th))
-        return ss if np.all(beta[self.fixed.shape[1] :] > 0) else np.inf
 
 
 def fit_event(
@@ -227,21 +406,21 @@ def fit_steps(
 ) -> Generator[None, None, list[WheelFit | None]]:
     """Fit the thetas of the ``braked`` wheels over one event (None for the others).
 
-    A generator that yields after each unit of work (a few milliseconds) and
-    returns the fits, so the 100 Hz tick can spread one fit over many ticks.
-    ``t`` (T,), ``speeds_kmh`` and ``pressures`` (n x T) from ``pre_s`` before the
-    first rise on; the window is cut where a braked wheel reaches ``p_hi_bar``.
-    ``theta0`` is one start of the descent (the current estimates; the best common
-    theta is the other). ``torque`` (driveline torque at the ``driven`` wheels) and
-    ``slope`` (% grade) are optional regressors.
+    A generator that returns the fits; it yields once, before the descent (the
+    whole fit takes about a millisecond, so each step is well under one 100 Hz
+    tick). ``t`` (T,), ``speeds_kmh`` and ``pressures`` (n x T) from ``pre_s``
+    before the first rise on; the window is cut where a braked wheel reaches
+    ``p_hi_bar``. ``theta0`` is one start of the descent (the current estimates;
+    the best common theta is the other). ``torque`` (driveline torque at the
+    ``driven`` wheels) and ``slope`` (% grade) are optional regressors.
     """
     n, _ = speeds_kmh.shape
     out: list[WheelFit | None] = [None] * n
     idx_b = [int(i) for i in np.flatnonzero(braked)]
     if not idx_b or np.any(speeds_kmh <= 1.0):
         return out
-    p_hat = np.vstack([dequantize(t, pressures[j]) for j in range(n)])
-    reach = np.flatnonzero(np.max(p_hat[idx_b], axis=0) >= params.p_hi_bar)
+    p_hat = np.vstack([dequantize(t, pressures[j]) for j in idx_b])  # row b: wheel idx_b[b]
+    reach = np.flatnonzero(np.max(p_hat, axis=0) >= params.p_hi_bar)
     end = int(reach[0]) if reach.size else t.size
     if end // params.downsample < 8:
         for j in idx_b:
@@ -252,80 +431,140 @@ def fit_steps(
         tt,
         speeds_kmh[:, :end],
         ph,
-        idx_b,
         params,
         None if torque is None else torque[:end],
         driven,
         None if slope is None else slope[:end],
     )
-    yield
+    nbr = len(idx_b)
+    wheels = list(range(nbr))
     hi = params.p_hi_bar - 0.05
     coarse = np.arange(0.0, hi + 1e-9, params.coarse_step_bar)
-    theta = np.clip(np.asarray(theta0, dtype=float), 0.0, hi).copy()
-    best_common, best_ss = 0.0, np.inf
-    for i, th in enumerate(coarse[:: max(1, round(0.05 / params.coarse_step_bar))]):
-        ss_c = des.common_ss(float(th))
-        if ss_c < best_ss:
-            best_common, best_ss = float(th), ss_c
-        if i % 4 == 3:
-            yield
-    if best_ss < des.solve(theta)[0]:
-        theta = np.full(n, best_common)
+    nc = coarse.size
+    theta = np.clip(np.asarray(theta0, dtype=float)[idx_b], 0.0, hi)  # by braked position
+    # every braked wheel's columns on the coarse grid (and, last, at its start theta), once:
+    # they do not depend on the other wheels
+    grid = des.columns(
+        wheels, idx_b, np.hstack([np.broadcast_to(coarse, (nbr, nc)), theta[:, None]])
+    )
+    # the better start: the current thetas, or the best common theta (every other coarse
+    # theta for all wheels at once, all gains > 0)
+    sub = [*range(0, nc, max(1, round(0.05 / params.coarse_step_bar))), nc]
+    ss_c, coef_c = des.full(grid.thetas(sub), np.ones((len(sub), nbr)))
+    ss_c[:-1] = np.where(np.all(coef_c[:-1] > 0.0, axis=1), ss_c[:-1], np.inf)
+    i_c = int(np.argmin(ss_c[:-1]))
+    start = nc
+    if ss_c[i_c] < ss_c[-1]:
+        theta[:] = float(coarse[sub[i_c]])
+        start = sub[i_c]
+    cur = grid.thetas(slice(start, start + 1))  # B x 1: every wheel at its theta
+    yield
+    # coordinate descent; a wheel's profile depends only on the others' thetas, so it is
+    # recomputed only if one of them moved since (it would come out the same)
     profiles: dict[int, tuple[FloatArray, FloatArray]] = {}
+    seen: dict[int, list[float]] = {}
+    fines: dict[tuple[int, int], tuple[FloatArray, _Columns]] = {}
     for _sweep in range(params.sweeps):
-        for k in idx_b:
-            base = des.base(k, theta)
-            ss = _profile(base, des.target, des.candidates(k, coarse, theta))
-            yield
-            if not np.isfinite(ss).any():
+        for pos in wheels:
+            others = theta.tolist()
+            del others[pos]
+            if seen.get(pos) == others:
                 continue
-            best = coarse[int(np.argmin(ss))]
-            fine = np.arange(
-                max(0.0, best - 2 * params.coarse_step_bar),
-                min(hi, best + 2 * params.coarse_step_bar) + 1e-9,
-                params.fine_step_bar,
-            )
-            ss_f = _profile(base, des.target, des.candidates(k, fine, theta))
-            theta[k] = fine[int(np.argmin(ss_f))]
-            profiles[k] = (fine, ss_f)
-            yield
-    ss_min, beta = des.solve(theta)
-    dof = max(1, des.rows - beta.size - len(idx_b))
+            seen[pos] = others
+            elim = des.others(pos, cur)
+            ss = des.profile(grid.wheel(pos), *elim)[:nc]
+            i_best = int(np.argmin(ss))
+            if ss[i_best] == np.inf:
+                continue
+            if (pos, i_best) not in fines:  # a later sweep often refines around the same theta
+                best = coarse[i_best]
+                fine = np.arange(
+                    max(0.0, best - 2 * params.coarse_step_bar),
+                    min(hi, best + 2 * params.coarse_step_bar) + 1e-9,
+                    params.fine_step_bar,
+                )
+                fines[pos, i_best] = (fine, des.columns([pos], [idx_b[pos]], fine).wheel(0))
+            fine, cand = fines[pos, i_best]
+            ss_f = des.profile(cand, *elim)
+            i_f = int(np.argmin(ss_f))
+            theta[pos] = fine[i_f]
+            cur.put(pos, cand, i_f)
+            profiles[pos] = (fine, ss_f)
+    # the fit at the thetas (row 0), and without each wheel's brake at all (row 1 + its
+    # position): the evidence is how much worse the fit gets without it
+    keep = np.ones((nbr + 1, nbr))
+    keep[np.arange(1, nbr + 1), wheels] = 0.0
+    ss_all, coef_all = des.full(cur, keep)
+    ss_min = float(ss_all[0])
+    dof = max(1, des.rows - (des.n_fixed + nbr + 1) - nbr)
     sigma2 = ss_min / dof
-    k_slips = beta[des.fixed.shape[1] : des.fixed.shape[1] + len(idx_b)]
-    g_body = float(beta[-1])
+    g_body = float(coef_all[0, -1])
     step = float(tt[-1] - tt[0]) / max(1, tt.size - 1)
     for pos, k in enumerate(idx_b):
-        fine, ss_f = profiles.get(k, (np.array([theta[k]]), np.array([np.inf])))
-        var = _curvature_variance(fine, ss_f, theta[k], sigma2) * params.variance_inflation
-        cross = np.flatnonzero(ph[k] >= theta[k])
+        th = float(theta[pos])
+        fine, ss_f = profiles.get(pos, (np.array([th]), np.array([np.inf])))
+        var = _curvature_variance(fine, ss_f, th, sigma2) * params.variance_inflation
+        cross = np.flatnonzero(ph[pos] >= th)
         t_cross = float(tt[cross[0]]) if cross.size else float(tt[-1])
-        above_s = float(np.count_nonzero(ph[k] > theta[k])) * step
-        k_slip = float(k_slips[pos])
-        # evidence: how much worse the fit is without this wheel's brake at all
-        without = theta.copy()
-        without[k] = np.inf
-        evidence = (des.solve(without)[0] - ss_min) / sigma2 if sigma2 > 0 else 0.0
-        yield
+        above_s = float(np.count_nonzero(ph[pos] > th)) * step
+        k_slip = float(coef_all[0, pos])
+        evidence = (float(ss_all[1 + pos]) - ss_min) / sigma2 if sigma2 > 0 else 0.0
         ok, why = True, ""
         if k_slip <= 0 or g_body <= 0 or evidence < params.min_evidence:
             ok, why = False, "no_brake_response"
-        elif theta[k] <= 1e-9 or theta[k] >= hi - 1e-9:
+        elif th <= 1e-9 or th >= hi - 1e-9:
             ok, why = False, "onset_at_search_limit"
-        elif above_s < params.min_above_s or ph[k].max() - theta[k] < params.min_rise_bar:
+        elif above_s < params.min_above_s or ph[pos].max() - th < params.min_rise_bar:
             ok, why = False, "too_little_above_onset"
         elif not np.isfinite(var):
             ok, why = False, "flat_profile"
-        out[k] = WheelFit(float(theta[k]), var, k_slip, t_cross, ok, why)
+        out[k] = WheelFit(th, var, k_slip, t_cross, ok, why)
     return out
 
 
 def _curvature_variance(grid: FloatArray, ss: FloatArray, theta: float, sigma2: float) -> float:
-    """var(theta) = sigma^2 / a for SS(theta) ~ a (theta - theta*)^2 + SS_min near the minimum."""
+    """var(theta) = sigma^2 / a for SS(theta) ~ a (theta - theta*)^2 + SS_min near the minimum.
+
+    The quadratic is fitted by least squares to the up to 11 grid points around the
+    minimum (the 3 x 3 normal equations on a scaled abscissa, in plain floats: they
+    are tiny); a non-finite SS among them leaves the curvature undefined.
+
+    >>> g = np.linspace(0.39, 0.41, 11)
+    >>> round(_curvature_variance(g, 4e4 * (g - 0.4) ** 2 + 7.0, 0.4, 2.0), 9)
+    5e-05
+    """
     i = int(np.argmin(ss))
     lo, hi = max(0, i - 5), min(ss.size, i + 6)
     if hi - lo < 3:
         return float(np.inf)
-    coef = np.polyfit(grid[lo:hi] - theta, ss[lo:hi], 2)
-    a = float(coef[0])
+    ys = ss[lo:hi].tolist()
+    if not all(math.isfinite(v) for v in ys):
+        return float(np.inf)
+    xs = (grid[lo:hi] - theta).tolist()
+    scale = max(abs(v) for v in xs)
+    if scale <= 0.0:
+        return float(np.inf)
+    y0 = min(ys)
+    s = [0.0] * 5  # sums of u^k, k = 0..4
+    r = [0.0] * 3  # sums of u^k (y - y0), k = 0..2
+    for xv, yv in zip(xs, ys, strict=True):
+        u, w = xv / scale, yv - y0
+        uk = 1.0
+        for k in range(5):
+            s[k] += uk
+            if k < 3:
+                r[k] += uk * w
+            uk *= u
+    # the normal equations of y - y0 ~ a u^2 + b u + c, solved for a (Cramer's rule)
+    det = _det3(s[4], s[3], s[2], s[3], s[2], s[1], s[2], s[1], s[0])
+    if det <= 0.0:
+        return float(np.inf)
+    a = _det3(r[2], s[3], s[2], r[1], s[2], s[1], r[0], s[1], s[0]) / det / scale**2
     return sigma2 / a if a > 0 else float(np.inf)
+
+
+def _det3(
+    a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float, i: float
+) -> float:
+    """The determinant of [[a, b, c], [d, e, f], [g, h, i]]."""
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
