@@ -208,12 +208,27 @@ def _move(word: int, lane: int, size: int, to: int, nibble: int = 0xFF) -> _Move
 def _plan(lay: _Layout, width: int) -> _Plan:
     """Words to load for lines of ``width`` bytes (``\\n`` included) of one layout.
 
-    Each value piece (timestamp digits, id, data) sits in one word; each word checks
-    the columns no earlier word checks; a few more words check what is left. Of a
-    few ways to cut the digits and to place the words, the one with fewest wins.
+    The id and each 8 hex digits of data sit in one word; the timestamp's digits are
+    placed piece by piece, and each group of 8 of them (one SWAR number) takes its
+    runs from the words that hold them. Each word checks the columns no earlier word
+    checks; a few more words check what is left. Of a few ways to cut the digits and
+    to place the words, the one with fewest words (then groups, then moves) wins.
     """
     options = [(a, b, c) for a in (False, True) for b in (False, True) for c in (False, True)]
-    return min((_plan_with(lay, width, *opt) for opt in options), key=lambda p: len(p.words))
+    plans = [_plan_with(lay, width, *opt) for opt in options]
+    return min(plans, key=lambda p: (len(p.words), len(p.digits), sum(len(m) for m, _ in p.digits)))
+
+
+def _run(columns: list[int], j: int, offset: int) -> int:
+    """How many of ``columns[j:]`` follow each other within the word at ``offset``."""
+    run = 1
+    while (
+        j + run < len(columns)
+        and columns[j + run] == columns[j] + run
+        and columns[j + run] < offset + 8
+    ):
+        run += 1
+    return run
 
 
 def _plan_with(
@@ -259,29 +274,30 @@ def _plan_with(
         *_split(1, lay.dot, int_from_right),
         *_split(lay.dot + 1, lay.close, frac_from_right),
     ]
-    placed = [(*place(a, size), size) for a, size in cuts]
+    for a, size in cuts:
+        place(a, size)
     ident_at = place(lay.space2 + 1, lay.id_len)
     data_cuts = _split(lay.sharp + 1, width - 1, False)
     data_at = [place(a, size) for a, size in data_cuts]
     while not all(covered):
         u = covered.index(False)
         load(best(range(max(0, u - 7), min(u, width - 8) + 1)))
-    # consecutive digit pieces packed into words of at most 8 digits, the last one full
-    groups: list[list[tuple[int, int, int]]] = []
-    for pc in reversed(placed):
-        if groups and sum(s for _, _, s in groups[-1]) + pc[2] <= 8:
-            groups[-1].insert(0, pc)
-        else:
-            groups.append([pc])
+    # the digits, 8 by 8 from the last one, each group from the words that hold them
+    columns = [c for c in range(1, lay.close) if c != lay.dot]
     digits = []
-    after = 0
-    for group in groups:  # from the last digits on
-        moves, end = [], 8
-        for w, lane, size in reversed(group):
-            end -= size
-            moves.append(_move(w, lane, size, end, 0x0F))
-        digits.append((tuple(moves), after))
-        after += sum(s for _, _, s in group)
+    for end in range(len(columns), 0, -8):
+        group = columns[max(0, end - 8) : end]
+        moves, j = [], 0
+        while j < len(group):  # the longest run of neighbouring digits in one word
+            run, w = max(
+                (_run(group, j, word.offset), i)
+                for i, word in enumerate(words)
+                if word.offset <= group[j] < word.offset + 8
+            )
+            lane = group[j] - words[w].offset
+            moves.append(_move(w, lane, run, 8 - len(group) + j, 0x0F))
+            j += run
+        digits.append((tuple(moves), len(columns) - end))
     return _Plan(
         tuple(words),
         tuple(digits),

@@ -245,14 +245,38 @@ def test_over_long_and_long_lines(tmp_path: Path) -> None:
 
 
 def test_crlf_and_cr_split_across_chunks(tmp_path: Path) -> None:
+    """Chunk boundaries everywhere, between a \\r and its \\n too (64 is the least chunk)."""
     r = random.Random(11)
-    lines = [_good(r, i) for i in range(2000)]
+    lines = [_good(r, i) for i in range(300)]
     p = tmp_path / "x.log"
     p.write_bytes(
         b"".join((ln + ("\r\n", "\r", "\n")[i % 3]).encode() for i, ln in enumerate(lines))
     )
-    for chunk_bytes in (64, 51, 52, 53, 1000, 4096):
-        _same(p, max(chunk_bytes, 64))
+    for chunk_bytes in range(64, 64 + 56):
+        _same(p, chunk_bytes)
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        b"",
+        b"\n",
+        b"\r",
+        b"\r\r\n\r",
+        b"(1.5) can0 123#01",
+        b"(1.5) can0 123#01\r",
+        b"(1.5) can0 123#01\r\n\r\n",
+        b"x" * (LINE_LIMIT + 5),
+        b"(1.5) can0 123#01\n" + b"y" * (5 * LINE_LIMIT) + b"\r",
+        b"(1.5) can0 123#01\n" * 20 + b"\xff\xfe\n" + b"(1.5) can0 123#01\n" * 20,
+        "(1.5) can0 123#01\n(1.5) can\u00e90 123#01\n".encode() * 20,
+    ],
+)
+def test_edge_files(tmp_path: Path, data: bytes) -> None:
+    p = tmp_path / "x.log"
+    p.write_bytes(data)
+    for chunk_bytes in (64, 100, 4096, fastlog.CHUNK_BYTES):
+        _same(p, chunk_bytes)
 
 
 def test_times_are_exact_at_every_dot_position(tmp_path: Path) -> None:
@@ -331,3 +355,11 @@ def test_every_byte_in_every_column(template: str, plain: bool) -> None:
         assert int(payload[i]) == int.from_bytes(want.data, "little"), r
     # every hex column takes its 22 digits, every digit column its 10, and so on
     assert passed > 10 * len(row)
+
+
+def test_a_stamp_without_digits_is_a_bad_line(tmp_path: Path) -> None:
+    """Many "(.)" lines of one length: once frames at t=0, iter_log says bad timestamp."""
+    p = tmp_path / "x.log"
+    p.write_text("".join(f"(.) can0 1{i:02X}#01\n" for i in range(50)), encoding="ascii")
+    got = _same(p)
+    assert not got[0] and len(got[5]) == 50
