@@ -90,13 +90,13 @@ def _orthonormal(a: FloatArray) -> FloatArray:
 
 @dataclass(frozen=True, slots=True)
 class _Columns:
-    """Braked wheels' two columns for some of their thetas.
+    """Braked wheels' two columns for some of their thetas (the last axis: theta).
 
-    ``feat[0]`` and ``feat[1]`` hold the features (:class:`_Design`) of a wheel's
-    slip column and of its share of the brake column; ``hh``, ``hi``, ``ii`` are
-    their products with each other (slip.slip and brake.brake with the ridge),
-    ``b_h`` and ``b_i`` their products with the residual r0 on the fixed columns.
-    The leading axes, (wheel, theta) or one wheel's (theta), are the same in all.
+    ``feat[0]`` and ``feat[1]`` hold the features (:class:`_Design`, one per row)
+    of a wheel's slip column and of its share of the brake column; ``hh``, ``hi``,
+    ``ii`` are their products with each other (slip.slip and brake.brake with the
+    ridge), ``b_h`` and ``b_i`` their products with the residual r0 on the fixed
+    columns. With several wheels, the wheel is the axis before the feature one.
     """
 
     feat: FloatArray
@@ -110,14 +110,21 @@ class _Columns:
         """Wheel b's thetas (a view)."""
         return _Columns(self.feat[:, b], *(getattr(self, f)[b] for f in _SCALARS))
 
-    def thetas(self, rows: list[int] | slice) -> _Columns:
+    def thetas(self, cols: list[int] | slice) -> _Columns:
         """These thetas of every wheel (a copy)."""
-        feat = np.array(self.feat[:, :, rows])
-        return _Columns(feat, *(np.array(getattr(self, f)[:, rows]) for f in _SCALARS))
+        feat = np.array(self.feat[..., cols])
+        return _Columns(feat, *(np.array(getattr(self, f)[:, cols]) for f in _SCALARS))
+
+    def join(self, other: _Columns) -> _Columns:
+        """One wheel's thetas, then ``other``'s (a copy)."""
+        return _Columns(
+            np.concatenate([self.feat, other.feat], axis=-1),
+            *(np.concatenate([getattr(self, f), getattr(other, f)]) for f in _SCALARS),
+        )
 
     def put(self, b: int, other: _Columns, i: int) -> None:
         """Set wheel b's (only) theta to ``other``'s theta i."""
-        self.feat[:, b, 0] = other.feat[:, i]
+        self.feat[:, b, :, 0] = other.feat[:, :, i]
         for f in _SCALARS:
             getattr(self, f)[b, 0] = getattr(other, f)[i]
 
@@ -165,7 +172,8 @@ class _Design:
         m = params.downsample
         wb = params.body_weight
         self.m, self.n = m, n
-        dt = np.diff(t, prepend=t[0])
+        dt = np.zeros(t.size)
+        np.subtract(t[1:], t[:-1], out=dt[1:])
         nb = t.size // m
         vbar_full = np.add.reduce(speeds, axis=0) / n
         y = _block_mean(speeds - vbar_full, m)  # n x nb relative streams
@@ -218,7 +226,7 @@ class _Design:
             q_pre, r_pre = np.linalg.qr(qb[:b0])
         else:
             q_pre, r_pre = np.zeros((0, 0)), np.zeros((0, qb.shape[1]))
-        self.r_pre_t = -r_pre.T
+        self.r_pre_neg = -r_pre
         self.sqrt_b0 = float(np.sqrt(b0))
         # the feature vector: [centred u (on + 1) | projected u (on + k) | u . tau]
         self.rel = on + 1
@@ -228,8 +236,8 @@ class _Design:
         self.mask[: self.rel] = -1.0 / n
         self.mask[-1] = -1.0
         self.tau = tau[b0:]
-        self.d_hat = d_hat
-        self.w_kinds = np.array([-wb / n, -wb])[:, None, None]  # body weights: slip, brake
+        self.tq_weight = -d_hat  # a slip's torque feature: (1/n - e_k) . d_hat = -d_hat[k]
+        self.w_kinds = np.array([-wb / n, -wb])[:, None, None, None]  # body: slip, brake
         # r0 in the same coordinates (b = features . these); the relative part per wheel
         pre = r0_rel[:, :b0].sum(axis=1, keepdims=True) / max(self.sqrt_b0, 1.0)
         self.r0_rel = (1.0 / n - np.eye(n)) @ np.hstack([r0_rel[:, b0:], pre])
@@ -241,74 +249,72 @@ class _Design:
         """The two columns of each braked wheel in ``wheels`` (``ps``: those wheels'
         indices among all n) for each theta in ``th`` (C, or one row of C per wheel).
 
-        Time runs along the first axis of the hinge, so every sum over time is a
-        vector operation over the thetas; a block's mean of the running integral is
-        the sum of the blocks before plus its own samples, each weighted by how
-        many of the block's partial sums include it.
+        Time runs along the first axis of the hinge and features along the first
+        of the columns, so every sum is a vector operation over the thetas; a
+        block's mean of the running integral is the sum of the blocks before plus
+        its own samples, each weighted by how many of the block's partial sums
+        include it.
         """
         nw, on, m, c = len(wheels), self.on, self.m, th.shape[-1]
         size = nw * on * m * c
         if self.work.size < size:  # the hinges of every (wheel, theta), reused
             self.work = np.empty(size)
         h = self.work[:size].reshape(nw, on * m, c)
-        np.subtract(self.p[wheels][:, :, None], th.reshape(-1, 1, c), out=h)
+        p = self.p[wheels[0] : wheels[0] + 1] if nw == 1 else self.p[wheels]
+        np.subtract(p[:, :, None], th.reshape(-1, 1, c), out=h)
         np.maximum(h, 0.0, out=h)
         s = np.matmul(self.weights, h.reshape(nw, on, m, c))  # nw x on x 3 x c
-        nc = nw * c
-        u = np.empty((2, nw, c, on))  # hb, then the block means of the integral
-        u[0] = (s[:, :, 0] * self.vbar_m).transpose(0, 2, 1)
-        u[1] = s[:, :, 2].transpose(0, 2, 1)
-        u[1, :, :, 1:] += np.cumsum(s[:, :-1, 1], axis=1).transpose(0, 2, 1)
-        u2 = u.reshape(2 * nc, on)
-        k = u2 @ self.qb
+        u = np.empty((2, nw, on, c))  # hb, then the block means of the integral
+        np.multiply(s[:, :, 0], self.vbar_m, out=u[0])
+        u[1] = s[:, :, 2]
+        u[1, :, 1:] += np.cumsum(s[:, :-1, 1], axis=1)
+        hb = u[0]
+        k = np.matmul(self.qb_t, u)  # 2 x nw x q x c: the parts in the body columns
         rel, body = self.rel, self.body
-        f = np.empty((2, nc, self.width))  # slip rows, then brake rows
-        hb = u2[:nc]
+        f = np.empty((2, nw, self.width, c))  # slip features, then brake features
         mean = hb.sum(axis=1) / self.nb
         np.subtract(hb, mean[:, None], out=f[0, :, :on])
-        f[0, :, on] = -self.sqrt_b0 * mean
-        f[0, :, -1] = -np.repeat(self.d_hat[ps], c) * (hb @ self.tau)  # (1/n - e_k) . d_hat
-        fb = f[:, :, body].reshape(2 * nc, -1)
-        np.subtract(u2, k @ self.qb_t, out=fb[:, :on])
-        np.matmul(k, self.r_pre_t, out=fb[:, on:])
-        f[:, :, body] = fb.reshape(2, nc, -1) * self.w_kinds
+        np.multiply(mean, -self.sqrt_b0, out=f[0, :, on])
+        np.multiply(self.tq_weight[ps][:, None], self.tau @ hb, out=f[0, :, -1])
+        np.multiply(u - self.qb @ k, self.w_kinds, out=f[:, :, rel : rel + on])
+        np.multiply(self.r_pre_neg @ k, self.w_kinds, out=f[:, :, rel + on : body.stop])
         f[1, :, :rel] = 0.0
         f[1, :, -1] = 0.0
-        slip, brake = f[0], f[1, :, body]
-        hh = np.einsum("cl,cl->c", slip, slip * self.mask)  # -1/n |rho|^2 + ...
-        hh += np.einsum("cl,cl->c", slip[:, :rel], slip[:, :rel]) + self.ridge
-        hi = np.einsum("cl,cl->c", slip[:, body], brake)
-        ii = np.einsum("cl,cl->c", brake, brake) + self.ridge
-        r0 = np.repeat(self.r0_rel[ps], c, axis=0)
-        b_h = np.einsum("cl,cl->c", slip[:, :rel], r0) + slip[:, body] @ self.r0_body
-        b_h -= slip[:, -1] * self.r0_tau
-        b_i = brake @ self.r0_body
-        lead = (nw, c)
-        return _Columns(
-            f.reshape(2, nw, c, -1),
-            *(x.reshape(lead) for x in (hh, hi, ii, b_h, b_i)),
-        )
+        rho, tq = f[0, :, :rel], f[0, :, -1]
+        g = np.einsum("awlc,bwlc->abwc", f[:, :, body], f[:, :, body])  # body products
+        hh = (1.0 - 1.0 / self.n) * np.einsum("wlc,wlc->wc", rho, rho) + (g[0, 0] + self.ridge)
+        hh -= tq * tq
+        rb = self.r0_body @ f[:, :, body]  # 2 x nw x C
+        b_h = np.einsum("wlc,wl->wc", rho, self.r0_rel[ps]) + rb[0] - self.r0_tau * tq
+        return _Columns(f, hh, g[0, 1], g[1, 1] + self.ridge, b_h, rb[1])
 
-    def full(self, cols: _Columns, keep: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def full(self, cols: _Columns, keep: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
         """SS and gains (K..., G) with every braked wheel's theta given, for C candidates.
 
-        ``cols`` holds each braked wheel's columns per candidate (B x C, or B x 1 for
-        the same columns in all); a candidate's wheel b takes part as ``keep[c, b]``
-        (1, or 0: no brake at all).
+        ``cols`` holds each braked wheel's columns per candidate (B x L x C, or
+        B x L x 1 for the same columns in all); a candidate's wheel b takes part as
+        ``keep[c, b]`` (1, or 0: no brake at all; None: all 1).
         """
-        c, nbr = keep.shape
-        kt = keep.T  # B x C
-        slip = (cols.feat[0] * kt[:, :, None]).transpose(1, 0, 2)  # C x B x L
-        brake = (cols.feat[1] * kt[:, :, None]).sum(axis=0)  # C x L: the brake column
+        nbr = cols.feat.shape[1]
+        if keep is None:
+            slip, brake = cols.feat[0].transpose(2, 0, 1), cols.feat[1].sum(axis=0).T
+            hh, b_h, b_i = cols.hh, cols.b_h, cols.b_i.sum(axis=0)
+        else:
+            kt = keep.T  # B x C
+            slip = (cols.feat[0] * kt[:, None, :]).transpose(2, 0, 1)  # C x B x L
+            brake = (cols.feat[1] * kt[:, None, :]).sum(axis=0).T  # C x L: the brake column
+            hh, b_h = cols.hh * kt + (1.0 - kt) * self.ridge, cols.b_h * kt
+            b_i = (cols.b_i * kt).sum(axis=0)
+        c = slip.shape[0]
         m = np.empty((c, nbr + 1, nbr + 1))
         m[:, :nbr, :nbr] = np.matmul(slip * self.mask, slip.transpose(0, 2, 1))
         diag = np.arange(nbr)
-        m[:, diag, diag] = (cols.hh * kt + (1.0 - kt) * self.ridge).T  # (with the ridge)
+        m[:, diag, diag] = hh.T  # (with the ridge)
         m[:, :nbr, nbr] = m[:, nbr, :nbr] = np.einsum("cbl,cl->cb", slip, brake)
         m[:, nbr, nbr] = np.einsum("cl,cl->c", brake, brake) + self.ridge
         b = np.empty((c, nbr + 1))
-        b[:, :nbr] = (cols.b_h * kt).T
-        b[:, nbr] = (cols.b_i * kt).sum(axis=0)
+        b[:, :nbr] = b_h.T
+        b[:, nbr] = b_i
         coef: FloatArray = np.linalg.solve(m, b[..., None])[..., 0]
         ss: FloatArray = self.ss0 - np.einsum("cs,cs->c", b, coef)
         return ss, coef
@@ -327,20 +333,22 @@ class _Design:
         """
         f = [i for i in range(cur.hh.shape[0]) if i != pos]
         nf = len(f)
-        slip: FloatArray = cur.feat[0, f, 0]
-        rest: FloatArray = cur.feat[1, f, 0].sum(axis=0)
+        slip: FloatArray = cur.feat[0, f, :, 0]
+        rest: FloatArray = cur.feat[1, f, :, 0].sum(axis=0)
         psi = np.empty((self.width, nf + 1))
-        psi[:, :nf] = (slip * self.mask).T
+        np.multiply(slip.T, self.mask[:, None], out=psi[:, :nf])
         psi[:, nf] = rest
-        a: FloatArray = slip @ psi  # the other slips' normal matrix, then products with rest
-        a[range(nf), range(nf)] = cur.hh[f, 0]
-        b_f = cur.b_h[f, 0]
-        g = a  # (no other slips: an empty elimination)
-        if nf:
-            g = np.linalg.solve(a[:, :nf], np.column_stack([np.eye(nf), b_f])).astype(np.float64)
-        off = np.zeros((2, 1, nf))
-        off[1, 0] = a[:, nf]
-        const = [float(cur.b_i[f, 0].sum()), float(rest @ rest), float(b_f @ g[:, nf])]
+        a = (slip @ psi).tolist()  # the other slips' normal matrix, then products with rest
+        hh, b_f = cur.hh[f, 0].tolist(), cur.b_h[f, 0].tolist()
+        for i in range(nf):
+            a[i][i] = hh[i]
+        inv = _small_inverse([row[:nf] for row in a])
+        z = [sum(v * w for v, w in zip(row, b_f, strict=True)) for row in inv]  # M^-1 b
+        g = np.array([[*row, zi] for row, zi in zip(inv, z, strict=True)]).reshape(nf, nf + 1)
+        off = np.zeros((2, nf, 1))
+        off[1, :, 0] = [row[nf] for row in a]
+        q = sum(v * w for v, w in zip(b_f, z, strict=True))
+        const = [float(cur.b_i[f, 0].sum()), float(rest @ rest), q]
         return psi, g, off, np.array(const)
 
     def profile(
@@ -354,16 +362,16 @@ class _Design:
         are not both positive is physically impossible (a brake cannot speed a
         wheel up) and scores infinity.
         """
-        nf, c = psi.shape[1] - 1, cand.hh.size
-        x = (cand.feat.reshape(2 * c, -1) @ psi).reshape(2, c, nf + 1)
-        y = x[:, :, :nf] + off  # products with the other slips (slip; brake)
-        v = y @ g  # y M^-1, then y M^-1 b
-        e = np.einsum("acf,bcf->abc", v[:, :, :nf], y)
+        nf = psi.shape[1] - 1
+        x = np.matmul(psi.T, cand.feat)  # 2 x (f + 1) x C: with the other slips, then rest
+        y = x[:, :nf] + off  # products with the other slips (of the slip; of the brake)
+        v = np.matmul(g.T, y)  # y M^-1, then y M^-1 b
+        e = np.einsum("afc,bfc->abc", v[:, :nf], y)
         s_hh = cand.hh - e[0, 0]
-        s_hg = cand.hi + x[0, :, nf] - e[0, 1]
-        s_gg = cand.ii + 2.0 * x[1, :, nf] + const[1] - e[1, 1]
-        r_h = cand.b_h - v[0, :, nf]
-        r_g = cand.b_i + const[0] - v[1, :, nf]
+        s_hg = cand.hi + x[0, nf] - e[0, 1]
+        s_gg = cand.ii + 2.0 * x[1, nf] + const[1] - e[1, 1]
+        r_h = cand.b_h - v[0, nf]
+        r_g = cand.b_i + const[0] - v[1, nf]
         det = s_hh * s_gg - s_hg * s_hg
         k_h = (s_gg * r_h - s_hg * r_g) / det
         k_g = (s_hh * r_g - s_hg * r_h) / det
@@ -450,7 +458,7 @@ def fit_steps(
     # the better start: the current thetas, or the best common theta (every other coarse
     # theta for all wheels at once, all gains > 0)
     sub = [*range(0, nc, max(1, round(0.05 / params.coarse_step_bar))), nc]
-    ss_c, coef_c = des.full(grid.thetas(sub), np.ones((len(sub), nbr)))
+    ss_c, coef_c = des.full(grid.thetas(sub))
     ss_c[:-1] = np.where(np.all(coef_c[:-1] > 0.0, axis=1), ss_c[:-1], np.inf)
     i_c = int(np.argmin(ss_c[:-1]))
     start = nc
@@ -458,12 +466,16 @@ def fit_steps(
         theta[:] = float(coarse[sub[i_c]])
         start = sub[i_c]
     cur = grid.thetas(slice(start, start + 1))  # B x 1: every wheel at its theta
+    coarse_cols = [grid.wheel(b) for b in wheels]
     yield
     # coordinate descent; a wheel's profile depends only on the others' thetas, so it is
-    # recomputed only if one of them moved since (it would come out the same)
+    # recomputed only if one of them moved since (it would come out the same). A later
+    # sweep scores the coarse grid and the last refined grid at once: the coarse
+    # minimum usually stays where it was
     profiles: dict[int, tuple[FloatArray, FloatArray]] = {}
     seen: dict[int, list[float]] = {}
-    fines: dict[tuple[int, int], tuple[FloatArray, _Columns]] = {}
+    fines: dict[tuple[int, int], tuple[FloatArray, _Columns, _Columns]] = {}
+    last: dict[int, int] = {}
     for _sweep in range(params.sweeps):
         for pos in wheels:
             others = theta.tolist()
@@ -472,20 +484,27 @@ def fit_steps(
                 continue
             seen[pos] = others
             elim = des.others(pos, cur)
-            ss = des.profile(grid.wheel(pos), *elim)[:nc]
-            i_best = int(np.argmin(ss))
-            if ss[i_best] == np.inf:
+            before = fines.get((pos, last[pos])) if pos in last else None
+            ss = des.profile(coarse_cols[pos] if before is None else before[2], *elim)
+            i_best = int(np.argmin(ss[:nc]))
+            if not np.isfinite(ss[i_best]):
                 continue
-            if (pos, i_best) not in fines:  # a later sweep often refines around the same theta
-                best = coarse[i_best]
-                fine = np.arange(
-                    max(0.0, best - 2 * params.coarse_step_bar),
-                    min(hi, best + 2 * params.coarse_step_bar) + 1e-9,
-                    params.fine_step_bar,
-                )
-                fines[pos, i_best] = (fine, des.columns([pos], [idx_b[pos]], fine).wheel(0))
-            fine, cand = fines[pos, i_best]
-            ss_f = des.profile(cand, *elim)
+            if before is not None and i_best == last[pos]:
+                fine, cand, _ = before
+                ss_f = ss[nc + 1 :]
+            else:
+                if (pos, i_best) not in fines:
+                    best = coarse[i_best]
+                    fine = np.arange(
+                        max(0.0, best - 2 * params.coarse_step_bar),
+                        min(hi, best + 2 * params.coarse_step_bar) + 1e-9,
+                        params.fine_step_bar,
+                    )
+                    cand = des.columns([pos], [idx_b[pos]], fine).wheel(0)
+                    fines[pos, i_best] = (fine, cand, coarse_cols[pos].join(cand))
+                fine, cand, _ = fines[pos, i_best]
+                ss_f = des.profile(cand, *elim)
+            last[pos] = i_best
             i_f = int(np.argmin(ss_f))
             theta[pos] = fine[i_f]
             cur.put(pos, cand, i_f)
@@ -500,25 +519,27 @@ def fit_steps(
     sigma2 = ss_min / dof
     g_body = float(coef_all[0, -1])
     step = float(tt[-1] - tt[0]) / max(1, tt.size - 1)
+    at = ph >= theta[:, None]
+    first = np.argmax(at, axis=1)  # the sample each wheel first reached its theta at
+    t_cross = np.where(at[wheels, first], tt[first], tt[-1]).tolist()
+    above_s = (np.count_nonzero(ph > theta[:, None], axis=1) * step).tolist()
+    rise = (ph.max(axis=1) - theta).tolist()
+    evidence = ((ss_all[1:] - ss_min) / sigma2).tolist() if sigma2 > 0 else [0.0] * nbr
+    k_slips = coef_all[0, :nbr].tolist()
     for pos, k in enumerate(idx_b):
         th = float(theta[pos])
         fine, ss_f = profiles.get(pos, (np.array([th]), np.array([np.inf])))
         var = _curvature_variance(fine, ss_f, th, sigma2) * params.variance_inflation
-        cross = np.flatnonzero(ph[pos] >= th)
-        t_cross = float(tt[cross[0]]) if cross.size else float(tt[-1])
-        above_s = float(np.count_nonzero(ph[pos] > th)) * step
-        k_slip = float(coef_all[0, pos])
-        evidence = (float(ss_all[1 + pos]) - ss_min) / sigma2 if sigma2 > 0 else 0.0
         ok, why = True, ""
-        if k_slip <= 0 or g_body <= 0 or evidence < params.min_evidence:
+        if k_slips[pos] <= 0 or g_body <= 0 or evidence[pos] < params.min_evidence:
             ok, why = False, "no_brake_response"
         elif th <= 1e-9 or th >= hi - 1e-9:
             ok, why = False, "onset_at_search_limit"
-        elif above_s < params.min_above_s or ph[pos].max() - th < params.min_rise_bar:
+        elif above_s[pos] < params.min_above_s or rise[pos] < params.min_rise_bar:
             ok, why = False, "too_little_above_onset"
         elif not np.isfinite(var):
             ok, why = False, "flat_profile"
-        out[k] = WheelFit(th, var, k_slip, t_cross, ok, why)
+        out[k] = WheelFit(th, var, k_slips[pos], t_cross[pos], ok, why)
     return out
 
 
@@ -561,6 +582,35 @@ def _curvature_variance(grid: FloatArray, ss: FloatArray, theta: float, sigma2: 
         return float(np.inf)
     a = _det3(r[2], s[3], s[2], r[1], s[2], s[1], r[0], s[1], s[0]) / det / scale**2
     return sigma2 / a if a > 0 else float(np.inf)
+
+
+def _small_inverse(a: list[list[float]]) -> list[list[float]]:
+    """The inverse of a small symmetric positive definite matrix (cofactors up to 3 x 3).
+
+    >>> _small_inverse([[4.0, 2.0], [2.0, 3.0]])
+    [[0.375, -0.25], [-0.25, 0.5]]
+    """
+    n = len(a)
+    if n == 0:
+        return []
+    if n == 1:
+        return [[1.0 / a[0][0]]]
+    if n == 2:
+        (p, q), (_, s) = a
+        d = 1.0 / (p * s - q * q)
+        return [[s * d, -q * d], [-q * d, p * d]]
+    if n == 3:
+        (a00, a01, a02), (_, a11, a12), (_, _, a22) = a
+        c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+        c11, c12, c22 = a00 * a22 - a02 * a02, a02 * a01 - a00 * a12, a00 * a11 - a01 * a01
+        d = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+        return [
+            [c00 * d, c01 * d, c02 * d],
+            [c01 * d, c11 * d, c12 * d],
+            [c02 * d, c12 * d, c22 * d],
+        ]
+    inverse: list[list[float]] = np.linalg.inv(np.array(a)).tolist()
+    return inverse
 
 
 def _det3(
