@@ -30,7 +30,9 @@ refined. Pressures are first reconstructed below the truncation step
 theta's variance, which the variance-aware filter uses.
 
 The fit is pure numpy on arrays the estimator buffered; it runs once per
-braking event, not per tick, in about a millisecond.
+braking event, not per tick, in 1-3 ms (about 1 ms per braked wheel). A score
+never builds a column of the full row length (:class:`_Design`), so the time
+goes to a few hundred small numpy calls, not to arithmetic.
 """
 
 from __future__ import annotations
@@ -77,13 +79,18 @@ def _orthonormal(a: FloatArray) -> FloatArray:
     >>> _orthonormal(a).shape                    # the second column repeats the first
     (3, 2)
     """
-    norms = np.linalg.norm(a, axis=0)
+    norms = np.sqrt(np.einsum("ij,ij->j", a, a))
     keep = norms > 0.0
+    if keep.all():  # the usual case: one QR
+        q, r = np.linalg.qr(a)
+        if (np.abs(np.diag(r)) > 1e-9 * norms).all():
+            out: FloatArray = q
+            return out
     while True:
         q, r = np.linalg.qr(a[:, keep])
         indep = np.abs(np.diag(r)) > 1e-9 * norms[keep]
         if indep.all():
-            out: FloatArray = q
+            out = q
             return out
         keep[np.flatnonzero(keep)[~indep]] = False
 
@@ -271,15 +278,13 @@ class _Design:
         hb = u[0]
         k = np.matmul(self.qb_t, u)  # 2 x nw x q x c: the parts in the body columns
         rel, body = self.rel, self.body
-        f = np.empty((2, nw, self.width, c))  # slip features, then brake features
+        f = np.zeros((2, nw, self.width, c))  # slip features, then brake features
         mean = hb.sum(axis=1) / self.nb
         np.subtract(hb, mean[:, None], out=f[0, :, :on])
         np.multiply(mean, -self.sqrt_b0, out=f[0, :, on])
         np.multiply(self.tq_weight[ps][:, None], self.tau @ hb, out=f[0, :, -1])
         np.multiply(u - self.qb @ k, self.w_kinds, out=f[:, :, rel : rel + on])
         np.multiply(self.r_pre_neg @ k, self.w_kinds, out=f[:, :, rel + on : body.stop])
-        f[1, :, :rel] = 0.0
-        f[1, :, -1] = 0.0
         rho, tq = f[0, :, :rel], f[0, :, -1]
         g = np.einsum("awlc,bwlc->abwc", f[:, :, body], f[:, :, body])  # body products
         hh = (1.0 - 1.0 / self.n) * np.einsum("wlc,wlc->wc", rho, rho) + (g[0, 0] + self.ridge)
@@ -321,38 +326,42 @@ class _Design:
 
     def others(
         self, pos: int, cur: _Columns
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    ) -> tuple[FloatArray, FloatArray, FloatArray, tuple[float, float, float]]:
         """The other braked wheels' columns at their thetas (``cur``, row b: braked wheel
         b), eliminated for wheel ``pos``'s profiles (:meth:`profile`).
 
-        Returns ``psi`` (L x (f + 1)), ``g`` (f x (f + 1)) and ``off`` (2 x 1 x f): a
-        candidate's slip and brake features times psi are their products with the
-        f other slips (plus ``off``: the others' share of the brake column, rest)
-        and with rest; those times g, the same times M^-1 (the other slips' normal
-        matrix) and M^-1 b. ``const``: [rest . r0, rest . rest, b' M^-1 b].
+        Returns ``psi`` ((f + 1) x L), ``g`` (f x (f + 1)), ``off`` (2 x f x 1) and
+        ``const``. A candidate's slip and brake features times psi are their
+        products with the f other slips and with the others' share of the brake
+        column (rest); with ``off`` added (rest's products with the other slips),
+        the products of the candidate's two columns with the other slips, y. g'y
+        is M^-1 y (M: the other slips' normal matrix), then b'M^-1 y.
+        ``const``: [rest . r0, rest . rest, b' M^-1 b].
         """
         f = [i for i in range(cur.hh.shape[0]) if i != pos]
         nf = len(f)
-        slip: FloatArray = cur.feat[0, f, :, 0]
-        rest: FloatArray = cur.feat[1, f, :, 0].sum(axis=0)
-        psi = np.empty((self.width, nf + 1))
-        np.multiply(slip.T, self.mask[:, None], out=psi[:, :nf])
-        psi[:, nf] = rest
-        a = (slip @ psi).tolist()  # the other slips' normal matrix, then products with rest
-        hh, b_f = cur.hh[f, 0].tolist(), cur.b_h[f, 0].tolist()
-        for i in range(nf):
-            a[i][i] = hh[i]
+        sel = cur.feat[..., 0][:, f]  # 2 x f x L
+        slip, rest = sel[0], sel[1].sum(axis=0)  # rest: the others' share of the brake column
+        psi = np.concatenate([slip * self.mask, rest[None]])  # (f + 1) x L
+        a = (slip @ psi.T).tolist()  # the other slips' normal matrix, then products with rest
+        hh_all, bh_all, bi_all = (x[:, 0].tolist() for x in (cur.hh, cur.b_h, cur.b_i))
+        b_f = [bh_all[i] for i in f]
+        for i, o in enumerate(f):
+            a[i][i] = hh_all[o]
         inv = _small_inverse([row[:nf] for row in a])
         z = [sum(v * w for v, w in zip(row, b_f, strict=True)) for row in inv]  # M^-1 b
         g = np.array([[*row, zi] for row, zi in zip(inv, z, strict=True)]).reshape(nf, nf + 1)
-        off = np.zeros((2, nf, 1))
-        off[1, :, 0] = [row[nf] for row in a]
+        off = np.array([[0.0] * nf, [row[nf] for row in a]]).reshape(2, nf, 1)
         q = sum(v * w for v, w in zip(b_f, z, strict=True))
-        const = [float(cur.b_i[f, 0].sum()), float(rest @ rest), q]
-        return psi, g, off, np.array(const)
+        return psi, g, off, (sum(bi_all[i] for i in f), float(rest @ rest), q)
 
     def profile(
-        self, cand: _Columns, psi: FloatArray, g: FloatArray, off: FloatArray, const: FloatArray
+        self,
+        cand: _Columns,
+        psi: FloatArray,
+        g: FloatArray,
+        off: FloatArray,
+        const: tuple[float, float, float],
     ) -> FloatArray:
         """SS for each of ``cand``'s thetas of one wheel, the others fixed (:meth:`others`).
 
@@ -362,21 +371,22 @@ class _Design:
         are not both positive is physically impossible (a brake cannot speed a
         wheel up) and scores infinity.
         """
-        nf = psi.shape[1] - 1
-        x = np.matmul(psi.T, cand.feat)  # 2 x (f + 1) x C: with the other slips, then rest
+        nf = psi.shape[0] - 1
+        x = np.matmul(psi, cand.feat)  # 2 x (f + 1) x C: with the other slips, then rest
         y = x[:, :nf] + off  # products with the other slips (of the slip; of the brake)
         v = np.matmul(g.T, y)  # y M^-1, then y M^-1 b
         e = np.einsum("afc,bfc->abc", v[:, :nf], y)
         s_hh = cand.hh - e[0, 0]
         s_hg = cand.hi + x[0, nf] - e[0, 1]
-        s_gg = cand.ii + 2.0 * x[1, nf] + const[1] - e[1, 1]
+        b_rest, gg, q = const
+        s_gg = cand.ii + 2.0 * x[1, nf] + gg - e[1, 1]
         r_h = cand.b_h - v[0, nf]
-        r_g = cand.b_i + const[0] - v[1, nf]
+        r_g = cand.b_i + b_rest - v[1, nf]
         det = s_hh * s_gg - s_hg * s_hg
         k_h = (s_gg * r_h - s_hg * r_g) / det
         k_g = (s_hh * r_g - s_hg * r_h) / det
-        ss = (self.ss0 - const[2]) - (k_h * r_h + k_g * r_g)
-        out: FloatArray = np.where((k_h > 0.0) & (k_g > 0.0), ss, np.inf)
+        ss = (self.ss0 - q) - (k_h * r_h + k_g * r_g)
+        out: FloatArray = np.where(np.minimum(k_h, k_g) > 0.0, ss, np.inf)
         return out
 
 
@@ -415,11 +425,11 @@ def fit_steps(
     """Fit the thetas of the ``braked`` wheels over one event (None for the others).
 
     A generator that returns the fits; it yields once, before the descent (the
-    whole fit takes about a millisecond, so each step is well under one 100 Hz
-    tick). ``t`` (T,), ``speeds_kmh`` and ``pressures`` (n x T) from ``pre_s``
-    before the first rise on; the window is cut where a braked wheel reaches
-    ``p_hi_bar``. ``theta0`` is one start of the descent (the current estimates;
-    the best common theta is the other). ``torque`` (driveline torque at the
+    whole fit takes 1-3 ms, so each step is well under one 100 Hz tick). ``t``
+    (T,), ``speeds_kmh`` and ``pressures`` (n x T) from ``pre_s`` before the
+    first rise on; the window is cut where a braked wheel reaches ``p_hi_bar``.
+    ``theta0`` is one start of the descent (the current estimates; the best
+    common theta is the other). ``torque`` (driveline torque at the
     ``driven`` wheels) and ``slope`` (% grade) are optional regressors.
     """
     n, _ = speeds_kmh.shape
@@ -487,7 +497,7 @@ def fit_steps(
             before = fines.get((pos, last[pos])) if pos in last else None
             ss = des.profile(coarse_cols[pos] if before is None else before[2], *elim)
             i_best = int(np.argmin(ss[:nc]))
-            if not np.isfinite(ss[i_best]):
+            if not math.isfinite(ss[i_best]):
                 continue
             if before is not None and i_best == last[pos]:
                 fine, cand, _ = before
@@ -501,7 +511,8 @@ def fit_steps(
                         params.fine_step_bar,
                     )
                     cand = des.columns([pos], [idx_b[pos]], fine).wheel(0)
-                    fines[pos, i_best] = (fine, cand, coarse_cols[pos].join(cand))
+                    joined = coarse_cols[pos].join(cand) if nbr > 1 else cand
+                    fines[pos, i_best] = (fine, cand, joined)
                 fine, cand, _ = fines[pos, i_best]
                 ss_f = des.profile(cand, *elim)
             last[pos] = i_best
