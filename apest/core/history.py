@@ -83,18 +83,31 @@ class RawHistory:
         self._n = min(self._n + m, self.size)
 
     def rows(self) -> Window:
-        """All rows, oldest first (speeds and pressures T x wheels)."""
-        order = (self._head - self._n + np.arange(self._n)) % self.size
-        return self._t[order], self._v[order], self._p[order], self._tq[order], self._sl[order]
+        """All rows, oldest first (speeds and pressures T x wheels; views while the ring
+        has not wrapped)."""
+        h, n = self._head, self._n
+        cols = (self._t, self._v, self._p, self._tq, self._sl)
+        if n < self.size:  # not wrapped yet: the rows are slots 0 .. n - 1
+            return tuple(c[h - n : h] for c in cols)  # type: ignore[return-value]
+        return tuple(np.concatenate([c[h:], c[:h]]) for c in cols)  # type: ignore[return-value]
 
     def between(self, t_from: float, t_to: float, after: Window | None = None) -> Window:
         """The rows with ``t_from <= t <= t_to``, speeds and pressures wheels x T, as the fit
-        takes them; ``after``: rows not appended yet that come next (the bulk replay)."""
+        takes them; ``after``: rows not appended yet that come next (the bulk replay).
+
+        Row times increase (a row is kept only if later than the last), so the rows
+        are found by bisection.
+        """
         rows = self.rows()
-        if after is not None:
+        if after is not None and len(after[0]):
             rows = tuple(  # type: ignore[assignment]
                 np.concatenate([a, b])[-self.size :] for a, b in zip(rows, after, strict=True)
             )
         t, v, p, tq, sl = rows
-        sel = (t >= t_from) & (t <= t_to)
-        return t[sel], v[sel].T, p[sel].T, tq[sel], sl[sel]
+        lo = int(np.searchsorted(t, t_from, side="left"))
+        hi = int(np.searchsorted(t, t_to, side="right"))
+        # copies: the ring's slots are reused while a fit may still hold its window
+        return (
+            t[lo:hi].copy(), v[lo:hi].T.copy(order="K"), p[lo:hi].T.copy(order="K"),
+            tq[lo:hi].copy(), sl[lo:hi].copy(),
+        )  # fmt: skip
