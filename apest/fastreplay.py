@@ -189,6 +189,8 @@ class _Filler:
         self.messages = _decoders(engine)
         self._index = {id(d): m for m, d in enumerate(self.messages)}
         self._known: dict[int, int] = {}
+        self._ids = np.zeros(0, dtype=np.int64)  # the ids of _known, sorted
+        self._table = np.zeros(0, dtype=np.int64)  # their message indices
         n = len(engine.store.values)
         self.values = np.full(n, np.nan)  # the store after the frames so far
         self.times = np.full(n, -np.inf)
@@ -196,13 +198,24 @@ class _Filler:
         self.seen = [0] * len(self.messages)
 
     def _message_of(self, chunk: Chunk) -> NDArray[np.int64]:
-        """Index into :attr:`messages` of each frame; -1 for unknown ids and 11-bit frames."""
+        """Index into :attr:`messages` of each frame; -1 for unknown ids and 11-bit frames.
+
+        Ids met before are mapped by bisection in a sorted table; only new ones go
+        through the decoder's lookup (PGN and source-address rules included).
+        """
         out = np.full(len(chunk), -1, dtype=np.int64)
         where = np.flatnonzero(chunk.extended)
-        ids, inverse = np.unique(chunk.can_id[where], return_inverse=True)
-        table = np.array([self._index_of(i) for i in ids.tolist()], dtype=np.int64)
-        if len(where):
-            out[where] = table[inverse]
+        ids = chunk.can_id[where]
+        pos = np.searchsorted(self._ids, ids)
+        pos_c = np.minimum(pos, len(self._ids) - 1) if len(self._ids) else pos
+        known = (self._ids[pos_c] == ids) if len(self._ids) else np.zeros(len(ids), np.bool_)
+        if not known.all():
+            for can_id in np.unique(ids[~known]).tolist():
+                self._index_of(can_id)
+            self._ids = np.array(sorted(self._known), dtype=np.int64)
+            self._table = np.array([self._known[i] for i in self._ids.tolist()], dtype=np.int64)
+            pos_c = np.searchsorted(self._ids, ids)
+        out[where] = self._table[pos_c]
         return out
 
     def _index_of(self, can_id: int) -> int:
