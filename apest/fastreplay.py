@@ -250,12 +250,12 @@ class _Filler:
         width = len(self.values)
         vals = np.empty((width, len(b)))
         times = np.empty((width, len(b)))
-        vals[:] = self.values[:, None]
-        times[:] = self.times[:, None]
+        filled = np.zeros(width, dtype=np.bool_)
         for m, dec in enumerate(self.messages):
             rows = np.flatnonzero((msg == m) & ~short)
             if not len(rows):
                 continue
+            filled[[col for col, _ in dec.targets]] = True
             oor_any = np.zeros(len(rows), dtype=np.bool_)
             missing = np.zeros(len(rows), dtype=np.int64)
             frames = chunk.payload[rows]
@@ -282,6 +282,9 @@ class _Filler:
                 flags[rows, 3] = oor_any
                 flags[rows, 4] = missing
             self.seen[m] += len(rows)
+        held = np.flatnonzero(~filled)  # inputs no frame of this chunk wrote
+        vals[held] = self.values[held, None]
+        times[held] = self.times[held, None]
         per_tick = None
         if flags is not None:
             cum = np.empty((n + 1, len(_COUNTERS)), dtype=np.int64)
