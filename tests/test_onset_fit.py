@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from apest.core import onset_fit
+from apest.core.dequantize import dequantize_rows
 from apest.core.onset_fit import WheelFit, fit_event, fit_steps
 from apest.core.params import OnsetParams
 
@@ -88,7 +89,7 @@ def test_profile_scores_are_the_least_squares_of_the_full_design() -> None:
     params = OnsetParams(method="fit")
     ev = _event()
     end = int(np.flatnonzero(ev["p"].max(axis=0) >= params.p_hi_bar)[0])
-    p_hat = np.vstack([onset_fit.dequantize(ev["t"], ev["p"][j]) for j in range(4)])[:, :end]
+    p_hat = dequantize_rows(ev["t"], ev["p"])[:, :end]
     des = onset_fit._Design(
         ev["t"][:end],
         ev["v"][:, :end],

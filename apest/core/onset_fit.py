@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from apest.core.dequantize import dequantize
+from apest.core.dequantize import dequantize_rows
 from apest.core.params import OnsetParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -437,7 +437,7 @@ def fit_steps(
     idx_b = [int(i) for i in np.flatnonzero(braked)]
     if not idx_b or np.any(speeds_kmh <= 1.0):
         return out
-    p_hat = np.vstack([dequantize(t, pressures[j]) for j in idx_b])  # row b: wheel idx_b[b]
+    p_hat = dequantize_rows(t, pressures[idx_b])  # row b: wheel idx_b[b]
     reach = np.flatnonzero(np.max(p_hat, axis=0) >= params.p_hi_bar)
     end = int(reach[0]) if reach.size else t.size
     if end // params.downsample < 8:
