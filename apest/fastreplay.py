@@ -56,6 +56,7 @@ from apest.replay import (
     MAX_BAD_LINES_KEPT,
     MAX_GAP_S,
     ReplayResult,
+    TickClock,
     build_report,
     replay_log,
     tick_runner,
@@ -78,14 +79,10 @@ def _decoders(engine: Engine) -> list[MessageDecoder]:
 
 
 @dataclass
-class _Schedule:
-    """The streaming replay's tick schedule, carried from chunk to chunk."""
+class _Schedule(TickClock):
+    """The streaming replay's tick schedule (:class:`~apest.replay.TickClock`) for the
+    frames of a chunk at once, carried from chunk to chunk."""
 
-    dt: float
-    stale_ticks: int
-    base: float = 0.0
-    next_tick: float = math.inf
-    k: int = 0
     t_max: float = -math.inf  # latest frame time so far
 
     def ticks_of(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
@@ -124,21 +121,7 @@ class _Schedule:
 
     def _scalar(self, tj: float, j: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """The streaming replay's very rules for one frame that may start ticks."""
-        dt, base, next_tick, k = self.dt, self.base, self.next_tick, self.k
-        ticks: list[float] = []
-        if tj > next_tick:
-            if tj - next_tick > MAX_GAP_S:
-                for _ in range(self.stale_ticks):
-                    ticks.append(next_tick)
-                    k += 1
-                    next_tick = base + k * dt
-                k += int((tj - next_tick) / dt)
-                next_tick = base + k * dt
-            while next_tick < tj:
-                ticks.append(next_tick)
-                k += 1
-                next_tick = base + k * dt
-        self.next_tick, self.k = next_tick, k
+        ticks = self.ticks_before(tj)
         return np.array(ticks, dtype=np.float64), np.full(len(ticks), j, dtype=np.int64)
 
     def _run(self, tc: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:

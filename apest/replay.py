@@ -36,6 +36,51 @@ MAX_GAP_S = 1.0
 MAX_BAD_LINES_KEPT = 100
 
 
+@dataclass
+class TickClock:
+    """The replay's 10 ms ticks, on a grid set by the log's first frame.
+
+    Ticks fall at ``base + k * dt``, ``base`` half a period after the first
+    frame (which ticks nothing). A frame stamped after the next tick first runs
+    the ticks before it; after a gap of more than :data:`MAX_GAP_S` the inputs go
+    stale over ``stale_ticks`` ticks and the grid jumps to the frame. The fast
+    replay applies the same rules to arrays (tests/test_fastreplay.py).
+
+    >>> c = TickClock(0.01, 2)
+    >>> c.ticks_before(1.0), [round(x, 3) for x in c.ticks_before(1.03)]
+    ([], [1.005, 1.015, 1.025])
+    """
+
+    dt: float
+    stale_ticks: int
+    base: float = 0.0
+    next_tick: float = math.inf
+    k: int = 0  # ticks so far
+
+    def ticks_before(self, t: float) -> list[float]:
+        """The tick times a frame stamped ``t`` runs before it is applied."""
+        if self.next_tick == math.inf:
+            self.base = t + 0.5 * self.dt
+            self.next_tick = self.base
+        if not t > self.next_tick:
+            return []
+        dt, base, next_tick, k = self.dt, self.base, self.next_tick, self.k
+        ticks: list[float] = []
+        if t - next_tick > MAX_GAP_S:
+            for _ in range(self.stale_ticks):
+                ticks.append(next_tick)
+                k += 1
+                next_tick = base + k * dt
+            k += int((t - next_tick) / dt)
+            next_tick = base + k * dt
+        while next_tick < t:
+            ticks.append(next_tick)
+            k += 1
+            next_tick = base + k * dt
+        self.next_tick, self.k = next_tick, k
+        return ticks
+
+
 class StrictError(Exception):
     """``--strict``: the first bad line stops the replay."""
 
@@ -156,9 +201,7 @@ def replay_log(
     channel = config.can.channel
     bar = Progress(_estimate_lines(path), enabled=None if progress else False)
     t0 = time.perf_counter()
-    k = 0  # tick number
-    base = 0.0  # tick grid origin
-    next_tick = math.inf
+    clock = TickClock(dt, stale_ticks)
     on_frame = engine.on_frame
     run_tick = tick_runner(
         engine, result, out, channel, on_event, None if tracer is None else tracer.sample
@@ -179,21 +222,9 @@ def replay_log(
                     result.bad_lines.append(item)
                 continue
             t, can_id, data = item.t, item.can_id, item.data  # type: ignore[union-attr]
-            if next_tick == math.inf:
-                base = t + 0.5 * dt
-                next_tick = base
-            if t > next_tick:
-                if t - next_tick > MAX_GAP_S:
-                    for _ in range(stale_ticks):
-                        run_tick(next_tick)
-                        k += 1
-                        next_tick = base + k * dt
-                    k += int((t - next_tick) / dt)
-                    next_tick = base + k * dt
-                while next_tick < t:
-                    run_tick(next_tick)
-                    k += 1
-                    next_tick = base + k * dt
+            if t > clock.next_tick or clock.next_tick == math.inf:
+                for at in clock.ticks_before(t):
+                    run_tick(at)
             if item.extended:  # type: ignore[union-attr]
                 on_frame(can_id, data, t)
             else:
@@ -201,14 +232,14 @@ def replay_log(
             result.frames += 1
             if not n_items & 0x3FFF:
                 bar.update(n_items)
-        if next_tick != math.inf:
-            run_tick(next_tick)
-            k += 1
+        if clock.next_tick != math.inf:
+            run_tick(clock.next_tick)
+            clock.k += 1
     finally:
         bar.close()
         if out is not None:
             out.close()
-    result.ticks = k
+    result.ticks = clock.k
     result.elapsed_s = time.perf_counter() - t0
     result.report = build_report(path, config, engine, result)
     if tracer is not None:

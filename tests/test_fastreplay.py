@@ -34,7 +34,7 @@ from apest.fastdecode import decode_array
 from apest.fastlog import iter_chunks
 from apest.fastreplay import _Schedule, fast_replay_log, replay_with
 from apest.logformats import iter_log
-from apest.replay import MAX_GAP_S, StrictError, replay_log
+from apest.replay import StrictError, TickClock, replay_log
 from apest.sim.command import write_outputs
 
 REPO = Path(__file__).resolve().parents[1]
@@ -362,26 +362,8 @@ def test_same_on_fuzzed_logs(drive: Path, tmp_path: Path, edits: list[Any], chun
 
 def _schedule_oracle(ts: list[float], dt: float, stale_ticks: int) -> list[tuple[float, int]]:
     """replay_log's tick rules frame by frame: (tick time, frames applied before it)."""
-    out: list[tuple[float, int]] = []
-    base = next_tick = math.inf
-    k = 0
-    for j, t in enumerate(ts):
-        if next_tick == math.inf:
-            base = t + 0.5 * dt
-            next_tick = base
-        if t > next_tick:
-            if t - next_tick > MAX_GAP_S:
-                for _ in range(stale_ticks):
-                    out.append((next_tick, j))
-                    k += 1
-                    next_tick = base + k * dt
-                k += int((t - next_tick) / dt)
-                next_tick = base + k * dt
-            while next_tick < t:
-                out.append((next_tick, j))
-                k += 1
-                next_tick = base + k * dt
-    return out
+    clock = TickClock(dt, stale_ticks)
+    return [(at, j) for j, t in enumerate(ts) for at in clock.ticks_before(t)]
 
 
 @settings(max_examples=150, deadline=None)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from apest.core.event import EventResult
+from apest.core.event import GATE_REASONS, EventResult
 from apest.core.history import RawHistory, Window
 from apest.core.onset_fit import WheelFit, fit_steps
 from apest.core.params import EstimatorParams
@@ -35,18 +35,7 @@ from apest.core.signals import VEHICLE_INPUTS, SignalStore, wheel_inputs
 from apest.core.wheel import Snapshot, WheelEstimator
 
 #: gate reasons by the codes :meth:`Estimator.tick_many` works with (0: none)
-_REASONS: tuple[str | None, ...] = (
-    None,
-    "missing_inputs",
-    "stale_inputs",
-    "abs_active",
-    "retarder_active",
-    "exhaust_brake_active",
-    "accelerator_pressed",
-    "clutch_closed",
-    "speed_out_of_range",
-    "turning",
-)
+_REASONS: tuple[str | None, ...] = (None, *GATE_REASONS)
 _CODE = {r: i for i, r in enumerate(_REASONS) if r is not None}
 
 

@@ -25,8 +25,8 @@ class WheelState(IntEnum):
         return self.name.lower()
 
 
-#: reasons an event can be rejected with (the report's ``rejected_events[].reason``)
-REJECT_REASONS: tuple[str, ...] = (
+#: the gates' reasons (ch. 2.1's simplifications, checked every sample)
+GATE_REASONS: tuple[str, ...] = (
     "abs_active",
     "retarder_active",
     "exhaust_brake_active",
@@ -36,6 +36,11 @@ REJECT_REASONS: tuple[str, ...] = (
     "turning",
     "stale_inputs",
     "missing_inputs",
+)
+
+#: reasons an event can be rejected with (the report's ``rejected_events[].reason``)
+REJECT_REASONS: tuple[str, ...] = (
+    *GATE_REASONS,
     "short_pre_braking",
     "no_deviation",
     "implausible_observation",
