@@ -85,34 +85,67 @@ def _dense_ss(
     return float(r @ r)
 
 
-def test_profile_scores_are_the_least_squares_of_the_full_design() -> None:
-    params = OnsetParams(method="fit")
-    ev = _event()
+def _design(params: OnsetParams, ev: dict[str, np.ndarray]) -> tuple[onset_fit._Design, np.ndarray]:
     end = int(np.flatnonzero(ev["p"].max(axis=0) >= params.p_hi_bar)[0])
     p_hat = dequantize_rows(ev["t"], ev["p"])[:, :end]
     des = onset_fit._Design(
         ev["t"][:end],
         ev["v"][:, :end],
         p_hat,
+        [0, 1, 2, 3],
         params,
         ev["torque"][:end],
         DRIVEN,
         ev["slope"][:end],
     )
+    return des, p_hat
+
+
+def test_profile_scores_are_the_least_squares_of_the_full_design() -> None:
+    params = OnsetParams(method="fit")
+    ev = _event()
+    des, p_hat = _design(params, ev)
     theta = np.array([0.41, 0.44, 0.36, 0.49])
-    cur = des.columns([0, 1, 2, 3], [0, 1, 2, 3], theta[:, None])
+    cols = des.columns([0, 1, 2, 3], theta[:, None])[:, :, 0]  # D x B: each wheel at its theta
+    cur = onset_fit._Current(des, cols)
     pos = 2
     grid = np.array([0.30, 0.34, 0.35, 0.37, 0.42])
-    ss = des.profile(des.columns([pos], [pos], grid).wheel(0), *des.others(pos, cur))
+    ss = des.profile(des.columns([pos], grid)[:, 0], *cur.eliminate(pos), 3)
     for th, s in zip(grid, ss, strict=True):
         at = theta.copy()
         at[pos] = th
         dense = _dense_ss(des, ev, p_hat, at, params)
         assert s == pytest.approx(dense, rel=1e-9)
     # and with every theta given (the start and the final fit)
-    ss_all, coef = des.full(cur, np.ones((1, 4)))
+    ss_all, coef = des.full(cols[:, :, None])
     assert ss_all[0] == pytest.approx(_dense_ss(des, ev, p_hat, theta, params), rel=1e-9)
     assert np.all(coef[0] > 0)
+
+
+def test_a_wheel_left_out_is_the_fit_without_its_brake() -> None:
+    params = OnsetParams(method="fit")
+    ev = _event()
+    des, p_hat = _design(params, ev)
+    theta = np.array([0.41, 0.44, 0.36, 0.49])
+    cols = des.columns([0, 1, 2, 3], theta[:, None])[:, :, 0]
+    keep = np.array([1.0, 1.0, 0.0, 1.0])[:, None]
+    xs = cols[:, :, None] * keep
+    xs[des.nf + onset_fit._HH] += (1.0 - keep) * des.ridge
+    ss, coef = des.full(xs)
+    p_without = p_hat.copy()
+    p_without[2] = 0.0  # no hinge: no slip and no share of the brake column
+    kept = theta[[0, 1, 3]]
+    assert ss[0] == pytest.approx(_dense_ss(des, ev, p_without, kept, params), rel=1e-9)
+    assert coef[0, 2] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_whitening_drops_what_the_other_slips_cannot_tell_apart() -> None:
+    w = np.array(onset_fit._whiten([[4.0, 2.0, 1.0], [2.0, 5.0, 3.0], [1.0, 3.0, 6.0]]))
+    m = np.array([[4.0, 2.0, 1.0], [2.0, 5.0, 3.0], [1.0, 3.0, 6.0]])
+    assert np.allclose(w.T @ w, np.linalg.inv(m))
+    singular = [[1.0, 1.0], [1.0, 1.0]]  # two identical slips: only their sum is seen
+    w = np.array(onset_fit._whiten(singular))
+    assert np.allclose(w.T @ w, np.linalg.pinv(np.array(singular)))
 
 
 def test_fit_finds_the_application_pressures() -> None:
@@ -140,6 +173,28 @@ def test_only_the_braked_wheels_are_fitted_and_the_result_is_deterministic() -> 
     assert fits[0] is None and fits[2] is None and fits[3] is None
     assert fits[1] is not None and fits[1].ok and abs(fits[1].theta - APP[1]) < 0.01
     assert fit_event(*args, **kw) == fits  # bitwise: dataclass equality of floats
+
+
+def test_fits_stepped_in_turns_come_out_as_alone() -> None:
+    """Two fits advanced alternately (the scratch memory is shared) equal each alone."""
+    params = OnsetParams(method="fit")
+    evs = [_event(seed=4), _event(seed=5, braked=(0, 2))]
+    args = [
+        (ev["t"], ev["v"], ev["p"], ev["p"].max(axis=1) > 0, np.full(4, 0.4), params,
+         ev["torque"], DRIVEN, ev["slope"])
+        for ev in evs
+    ]  # fmt: skip
+    alone = [fit_event(*a) for a in args]
+    gens = [fit_steps(*a) for a in args]
+    done: list[object] = [None, None]
+    while any(d is None for d in done):
+        for i, g in enumerate(gens):
+            if done[i] is None:
+                try:
+                    next(g)
+                except StopIteration as stop:
+                    done[i] = stop.value
+    assert done == alone
 
 
 def test_fit_steps_yields_a_few_times_and_returns_what_fit_event_does() -> None:

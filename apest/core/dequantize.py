@@ -25,6 +25,7 @@ True
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -44,29 +45,23 @@ def estimate_step(p: FloatArray) -> float:
 def estimate_steps(p: FloatArray) -> FloatArray:
     """:func:`estimate_step` of each row of ``p`` (rows x samples).
 
-    The changes above 0.5 mbar, rounded to 0.1 mbar, are sorted per row (the
-    others sort last as infinity); the first value equal to its successor is the
-    smallest one seen twice.
+    Per row, the changes above 0.5 mbar rounded to 0.1 mbar (as np.round(d, 4)
+    rounds them), sorted: the first one equal to the next is the smallest seen twice.
 
     >>> estimate_steps(np.array([[0.0, 0.05, 0.1, 0.1], [0.0, 0.02, 0.07, 0.07]]))
     array([0.05, 0.02])
     """
-    n, size = p.shape
-    if size < 2:
-        return np.full(n, 0.001)
     d = p[:, 1:] - p[:, :-1]
-    rounded = np.rint(d * 10000.0) / 10000.0  # np.round(d, 4), the same operations
-    s = np.where(d > 0.0005, rounded, np.inf)
-    s.sort(axis=1)
-    smallest = s[:, 0]
-    if size >= 3:
-        twice = s[:, 1:] == s[:, :-1]  # infinities pair up too, but only after the finite
-        at = twice.argmax(axis=1)
-        rows = np.arange(n)
-        first = s[rows, at]
-        smallest = np.where(twice[rows, at] & (first < np.inf), first, smallest)
-    out: FloatArray = np.where(smallest < np.inf, smallest, 0.001)
-    return out
+    up = d > 0.0005
+    per_row = np.add.reduce(up, axis=1).tolist()
+    changes = (np.rint(d[up] * 10000.0) / 10000.0).tolist()  # np.round(d, 4), its operations
+    out, begin = [], 0
+    for k in per_row:
+        vals = sorted(changes[begin : begin + k])
+        begin += k
+        twice = next((a for a, b in itertools.pairwise(vals) if a == b), None)
+        out.append(twice if twice is not None else vals[0] if vals else 0.001)
+    return np.array(out)
 
 
 def dequantize(t: FloatArray, p: FloatArray, step: float | None = None) -> FloatArray:
@@ -93,7 +88,7 @@ def dequantize_rows(t: FloatArray, p: FloatArray, step: float | None = None) -> 
     st = steps[todo, None] if len(todo) < n else steps[:, None]
     level = np.rint(rows / st) * st  # np.round(p / step) * step
     change = level[:, 1:] != level[:, :-1]  # a change at sample c is change[:, c - 1]
-    count = np.count_nonzero(change, axis=1).tolist()
+    count = np.add.reduce(change, axis=1).tolist()
     crossed = [i for i, k in enumerate(count) if k]
     rec = _flat(t, level, st, change, count) if len(crossed) == len(todo) else None
     for i, r in enumerate(todo):
@@ -152,44 +147,54 @@ def _flat(
     times are not strictly increasing or an anchor does not lie strictly inside its
     sample interval (then np.interp's search could differ; the row path serves).
 
-    Every row's anchors in one flat array, row after row. A sample's segment is
-    the number of changes at or before it: before the first anchor it extends the
-    first slope back (if rising), between two it interpolates, after the last it
-    carries the last slope on; each as anchor_p + slope (t - anchor_t), the same
-    operations as np.interp and the row path's extensions.
+    The samples of all rows, row after row, fall into segments: a row's start
+    (before its first anchor) and one from each anchor on. A segment's samples are
+    slope (t - anchor_t) + anchor_p of one anchor and slope, np.interp's own
+    operations and the row path's extensions': the start extends the first slope
+    back (if rising), an anchor interpolates to the next, the last carries the
+    last slope on; a row with one anchor is flat.
     """
     n, size = level.shape
-    r, c = np.nonzero(change)
-    c += 1
+    begins = np.empty((n, size), dtype=np.bool_)
+    begins[:, 0] = True
+    begins[:, 1:] = change
+    b = np.flatnonzero(begins)  # each segment's first sample (flat)
+    first_seg, total = [], 0  # each row's start segment
+    for k in count:
+        first_seg.append(total)
+        total += k + 1
+    per_row = np.array(count) + 1
+    starts = np.array(first_seg)
+    a = b.copy()
+    a[starts] = b[starts + 1]  # a segment's anchor sample; a start takes its row's first
+    c = a % size
     tc, tp = t[c], t[c - 1]
     anchor_t = tc - 0.5 * (tc - tp)
     if not (
-        bool((t[1:] > t[:-1]).all())
-        and bool((anchor_t > tp).all())
-        and bool((anchor_t < tc).all())
+        float((t[1:] - t[:-1]).min()) > 0.0
+        and float(np.minimum(anchor_t - tp, tc - anchor_t).min()) > 0.0
         and math.isfinite(float(level.sum()))
     ):
         return None
-    lv = level[r, c]
-    anchor_p = np.where(lv > level[r, c - 1], lv, lv + st[r, 0])
-    if c.size < 2:
-        slope = np.zeros(1)
-    else:
-        with np.errstate(divide="ignore", invalid="ignore"):  # pairs across rows: unused
-            slope = (anchor_p[1:] - anchor_p[:-1]) / (anchor_t[1:] - anchor_t[:-1])
-    k = np.array(count)
-    off = np.cumsum(k) - k  # each row's first anchor
-    seg = np.zeros((n, size), dtype=np.intp)
-    np.cumsum(change, axis=1, out=seg[:, 1:])  # changes at or before each sample
-    ja = np.maximum(seg - 1, 0)
-    ja += off[:, None]
-    js = np.minimum(ja, (off + k - 2)[:, None])  # the segment's slope: the last pair's after
-    s = slope.take(js, mode="wrap")
-    # before the first anchor only a rising slope extends back; one anchor: flat
-    flat_rows = k < 2
-    s[(seg == 0) & ~(s > 0.0) | flat_rows[:, None]] = 0.0
-    rec: FloatArray = s * (t - anchor_t.take(ja))
-    rec += anchor_p.take(ja)
-    np.clip(rec, level, level + st * (1.0 - 1e-6), out=rec)
+    flat = level.ravel()
+    lv = flat[a]
+    # rising to L: crossed L; falling to L: crossed L + step (the level it left)
+    anchor_p = np.where(lv > flat[a - 1], lv, lv + st[:, 0].repeat(per_row))
+    slope = np.zeros(b.size)
+    span = anchor_t[1:] - anchor_t[:-1]  # zero from a start to its anchor (that slope unused)
+    np.divide(anchor_p[1:] - anchor_p[:-1], span, out=slope[:-1], where=span != 0.0)
+    lasts = starts + per_row - 1
+    several = per_row > 2
+    first = slope[starts + 1]
+    slope[lasts] = np.where(several, slope[lasts - 1], 0.0)
+    slope[starts] = np.where(several & (first > 0.0), first, 0.0)
+    lengths = np.empty(b.size, dtype=np.intp)
+    np.subtract(b[1:], b[:-1], out=lengths[:-1])
+    lengths[-1] = n * size - b[-1]
+    rec: FloatArray = slope.repeat(lengths).reshape(n, size)
+    rec *= t - anchor_t.repeat(lengths).reshape(n, size)
+    rec += anchor_p.repeat(lengths).reshape(n, size)
+    # each reading bounds the truth: level <= p < level + step (and p >= 0)
+    rec.clip(level, level + st * (1.0 - 1e-6), out=rec)
     np.maximum(rec, 0.0, out=rec)
     return rec
