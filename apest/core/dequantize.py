@@ -90,7 +90,9 @@ def dequantize_rows(t: FloatArray, p: FloatArray, step: float | None = None) -> 
     change = level[:, 1:] != level[:, :-1]  # a change at sample c is change[:, c - 1]
     count = np.add.reduce(change, axis=1).tolist()
     crossed = [i for i, k in enumerate(count) if k]
-    rec = _flat(t, level, st, change, count) if len(crossed) == len(todo) else None
+    # one row: np.interp's own loop is cheaper than setting up the flat segments
+    flat = len(todo) > 1 and len(crossed) == len(todo)
+    rec = _flat(t, level, st, change, count) if flat else None
     for i, r in enumerate(todo):
         if rec is not None:
             out[r] = rec[i]

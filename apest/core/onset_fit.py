@@ -410,6 +410,16 @@ class _Design:
         features and products (and the ridge for slip.slip)."""
         _, nbr, c = xs.shape
         nf, lay = self.nf, self.lay
+        if nbr == 1:  # the 2 x 2 normal equations in closed form
+            hh, bh, bi = xs[nf + _HH, 0], xs[nf + _BH, 0], xs[nf + _BI, 0]
+            slip_brake, brake_brake = xs[:nf, 0] * lay.mix_scale[1:4:2, :nf, None]
+            sb = np.einsum("dc,dc->c", slip_brake, xs[lay.mix_perm[1, :nf], 0])
+            bb = np.einsum("dc,dc->c", brake_brake, xs[:nf, 0]) + self.ridge
+            det = hh * bb - sb * sb
+            gains = np.empty((c, 2))
+            gains[:, 0] = (bb * bh - sb * bi) / det
+            gains[:, 1] = (hh * bi - sb * bh) / det
+            return self.ss0 - (bh * gains[:, 0] + bi * gains[:, 1]), gains
         xt = np.ascontiguousarray(xs[:nf].transpose(2, 1, 0))  # C x B x features
         m = np.empty((c, nbr + 1, nbr + 1))
         m[:, :nbr, :nbr] = np.matmul(xt * lay.cross[:nf], xt.transpose(0, 2, 1))
