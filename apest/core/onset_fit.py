@@ -30,10 +30,12 @@ refined. Pressures are first reconstructed below the truncation step
 theta's variance, which the variance-aware filter uses.
 
 The fit is pure numpy on arrays the estimator buffered; it runs once per
-braking event, not per tick. A score never builds a column of the full row
-length (:class:`_Design`): a column is a short feature vector, and a wheel's
-whole grid is scored by two small matrix products and a few vector operations
-(:meth:`_Design.profile`), so the time goes to the number of numpy calls.
+braking event, not per tick, in about 0.6 ms with one braked wheel and 1.7 ms
+with four. A score never builds a column of the full row length
+(:class:`_Design`): a column is a short vector of block sums, and a wheel's whole
+grid is scored by one small matrix product and a closed form on a few rows
+(:meth:`_Design.profile`), so the time goes to moving the coarse grid's columns
+through memory and to the number of numpy calls.
 """
 
 from __future__ import annotations
@@ -316,7 +318,7 @@ class _Design:
         rise = np.flatnonzero(np.max(p_hat, axis=0) > 0.0)
         b0 = min(int(rise[0]) // m, nb) if rise.size else 0
         self.on = on = nb - b0
-        # the braked wheels' pressures from there (samples x wheels), then -1; per wheel
+        # the braked wheels' pressures from there (samples x wheels), then -1s (columns)
         self.p_all = np.empty((on * m, len(braked) + 1))
         self.p_all[:, :-1] = p_hat[:, b0 * m : nb * m].T
         self.p_all[:, -1] = -1.0
@@ -639,12 +641,12 @@ def fit_steps(
     """Fit the thetas of the ``braked`` wheels over one event (None for the others).
 
     A generator that returns the fits; it yields once, before the descent (the
-    whole fit takes well under a millisecond, so each step is well under one
-    100 Hz tick). ``t`` (T,), ``speeds_kmh`` and ``pressures`` (n x T) from
-    ``pre_s`` before the first rise on; the window is cut where a braked wheel
-    reaches ``p_hi_bar``. ``theta0`` is one start of the descent (the current
-    estimates; the best common theta is the other). ``torque`` (driveline torque
-    at the ``driven`` wheels) and ``slope`` (% grade) are optional regressors.
+    whole fit takes 0.6-1.7 ms, so each step is well under one 100 Hz tick).
+    ``t`` (T,), ``speeds_kmh`` and ``pressures`` (n x T) from ``pre_s`` before the
+    first rise on; the window is cut where a braked wheel reaches ``p_hi_bar``.
+    ``theta0`` is one start of the descent (the current estimates; the best
+    common theta is the other). ``torque`` (driveline torque at the ``driven``
+    wheels) and ``slope`` (% grade) are optional regressors.
     """
     n, _ = speeds_kmh.shape
     out: list[WheelFit | None] = [None] * n
@@ -815,35 +817,6 @@ def _curvature_variance(grid: FloatArray, ss: FloatArray, theta: float, sigma2: 
         return float(np.inf)
     a = _det3(r[2], s[3], s[2], r[1], s[2], s[1], r[0], s[1], s[0]) / det / scale**2
     return sigma2 / a if a > 0 else float(np.inf)
-
-
-def _small_inverse(a: list[list[float]]) -> list[list[float]]:
-    """The inverse of a small symmetric positive definite matrix (cofactors up to 3 x 3).
-
-    >>> _small_inverse([[4.0, 2.0], [2.0, 3.0]])
-    [[0.375, -0.25], [-0.25, 0.5]]
-    """
-    n = len(a)
-    if n == 0:
-        return []
-    if n == 1:
-        return [[1.0 / a[0][0]]]
-    if n == 2:
-        (p, q), (_, s) = a
-        d = 1.0 / (p * s - q * q)
-        return [[s * d, -q * d], [-q * d, p * d]]
-    if n == 3:
-        (a00, a01, a02), (_, a11, a12), (_, _, a22) = a
-        c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
-        c11, c12, c22 = a00 * a22 - a02 * a02, a02 * a01 - a00 * a12, a00 * a11 - a01 * a01
-        d = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-        return [
-            [c00 * d, c01 * d, c02 * d],
-            [c01 * d, c11 * d, c12 * d],
-            [c02 * d, c12 * d, c22 * d],
-        ]
-    inverse: list[list[float]] = np.linalg.inv(np.array(a)).tolist()
-    return inverse
 
 
 def _det3(
