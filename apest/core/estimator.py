@@ -3,7 +3,9 @@
 Pure and deterministic: the shell writes decoded inputs into :attr:`Estimator.store`
 and calls :meth:`Estimator.tick` every 10 ms with the tick's time; nothing here
 reads a clock or does I/O. Live daemon, replay and simulator benchmark all drive
-this same object.
+this same object. The fast replay hands it a block of ticks at once
+(:meth:`Estimator.tick_many`: the store's rows as arrays), which gives bit for
+bit what the ticks one by one give (tests/test_tick_many.py).
 
 Gates (thesis ch. 2.1's simplifications): *hard* ones reject a whole event (ABS,
 retarder and exhaust brake active, stale inputs), *soft* ones matter until the
