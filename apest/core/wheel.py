@@ -18,6 +18,10 @@ Gate timing: the acceleration produced at tick k spans raw samples k - 2h .. k,
 so a condition seen at raw tick k first touches the sample produced at that very
 tick and keeps touching the next 2h samples; that is how long the reference stays
 empty after a gate clears.
+
+:meth:`WheelEstimator.update_many` does the same for a block of samples: steps 1-3
+between events as arrays, and at each event the very transitions :meth:`update`
+uses (``_start``, ``_finish``), so both give the same results bit for bit.
 """
 
 from __future__ import annotations
