@@ -10,15 +10,16 @@
 2. decode the configured signals with array rules (:mod:`apest.fastdecode`),
    grouped by the message the engine's own :class:`~apest.codec.InputDecoder`
    finds for each id;
-3. find the ticks with the streaming replay's own schedule (ticks at
-   ``base + k * dt``, a frame stamped after the next tick runs the ticks before
-   it, gaps over ``MAX_GAP_S`` go stale then jump), run only on the frames that
-   can start a tick;
+3. find the ticks with the streaming replay's own :class:`~apest.replay.TickClock`
+   (its rules as arrays between gaps, the rules themselves at a gap);
 4. forward-fill per input: the store's values and times at each tick are those
    of the last frame in file order before it (short-DLC frames ignored,
    no-value and out-of-range as NaN), and the decoder's counters likewise;
-5. per tick, write those into the store lists and call ``engine.tick(t)``:
-   the pure core is untouched and runs tick by tick.
+5. run the whole block of ticks through ``engine.tick_many``
+   (:meth:`apest.core.estimator.Estimator.tick_many`, bit for bit the ticks one
+   by one), building the published frames only if they are written; with the
+   observer or the CUSUM, which have no block form, write each row into the
+   store and call ``engine.tick(t)``.
 
 >>> from apest.config import load_config
 >>> import tempfile, pathlib
