@@ -191,15 +191,13 @@ class _Filler:
         where = np.flatnonzero(chunk.extended)
         ids = chunk.can_id[where]
         pos = np.searchsorted(self._ids, ids)
-        pos_c = np.minimum(pos, len(self._ids) - 1) if len(self._ids) else pos
-        known = (self._ids[pos_c] == ids) if len(self._ids) else np.zeros(len(ids), np.bool_)
-        if not known.all():
-            for can_id in np.unique(ids[~known]).tolist():
+        if not (pos < len(self._ids)).all() or not (self._ids[pos] == ids).all():
+            for can_id in np.unique(ids).tolist():
                 self._index_of(can_id)
             self._ids = np.array(sorted(self._known), dtype=np.int64)
             self._table = np.array([self._known[i] for i in self._ids.tolist()], dtype=np.int64)
-            pos_c = np.searchsorted(self._ids, ids)
-        out[where] = self._table[pos_c]
+            pos = np.searchsorted(self._ids, ids)
+        out[where] = self._table[pos]
         return out
 
     def _index_of(self, can_id: int) -> int:

@@ -60,6 +60,11 @@ class Marks:
             [[(-1, w.snapshot())] for w in est.wheels], [[(-1, w.stale)] for w in est.wheels]
         )
 
+    def note(self, row: int, wheels: Iterable[WheelEstimator], index: Iterable[int]) -> None:
+        """What these wheels (at these positions) publish after ``row``."""
+        for w, n in zip(wheels, index, strict=True):
+            self.filters[n].append((row, w.snapshot()))
+
 
 _Job = Generator[None, None, list[WheelFit | None]]
 
@@ -115,7 +120,6 @@ class Estimator:
         self._driven = np.array([w.driven for w in params.wheels])
         # a running fit: its steps and the events it will settle, per wheel
         self._job: _Job | None = None
-        self._marks: Marks | None = None  # kept during tick_many only
         self._job_events: list[list[EventResult]] = []
 
     def _input_problem(self, i: int, t: float) -> str | None:
@@ -284,7 +288,6 @@ class Estimator:
         found: list[tuple[int, int, list[EventResult]]] = []  # (row, order, events)
         if n_rows == 0:
             return []
-        self._marks = marks
         hard, soft = self._gate_codes(t, values, times)
         braking_raw = np.any(values[:, self._press] > self._thr, axis=1)
         in_event = np.zeros(n_rows + 1, dtype=np.int64)
@@ -308,7 +311,8 @@ class Estimator:
                     wheel.go_stale(float(t[a]), out)
                     if out:
                         found.append((a, n, out))
-                        self._mark(a, n)
+                        if marks is not None:
+                            marks.note(a, [wheel], [n])
                     continue
                 blk = wheel.update_many(
                     v[a:b], tv[a:b], p[a:b], tp[a:b], hard[a:b], wsoft[a:b],
@@ -323,9 +327,8 @@ class Estimator:
                     in_event[a + q1] -= 1
         if self._fit:
             busy = np.cumsum(in_event[:n_rows]) > 0
-            found.extend(self._fits_many(t, values, times, busy, arrivals))
+            found.extend(self._fits_many(t, values, times, busy, arrivals, marks))
         self.ticks += n_rows
-        self._marks = None
         found.sort(key=lambda x: (x[0], x[1]))
         merged: list[tuple[int, list[EventResult]]] = []
         for row, _, evs in found:
@@ -334,12 +337,6 @@ class Estimator:
             else:
                 merged.append((row, list(evs)))
         return merged
-
-    def _mark(self, row: int, wheel: int | None = None) -> None:
-        """Note what a wheel (None: every wheel) publishes after ``row``, if marks are kept."""
-        if self._marks is not None:
-            for n in range(len(self.wheels)) if wheel is None else (wheel,):
-                self._marks.filters[n].append((row, self.wheels[n].snapshot()))
 
     def _problem_codes(
         self, i: int, t: FloatArray, values: FloatArray, times: FloatArray
@@ -397,6 +394,7 @@ class Estimator:
         times: FloatArray,
         busy: npt.NDArray[np.bool_],
         arrivals: list[list[int]],
+        marks: Marks | None,
     ) -> list[tuple[int, int, list[EventResult]]]:
         """The event fits of a block: :meth:`_record`, :meth:`_start_job` and :meth:`_step`
         as the ticks one by one would run them, each fit computed in one go."""
@@ -404,12 +402,16 @@ class Estimator:
         hist = _History(self, values, times)
         found: list[tuple[int, int, list[EventResult]]] = []
 
+        def emit(row: int, out: list[EventResult]) -> None:
+            if out:
+                found.append((row, n_wheels, out))
+                if marks is not None:
+                    marks.note(row, self.wheels, range(n_wheels))
+
         def settle(row: int, fits: list[WheelFit | None]) -> None:
             out: list[EventResult] = []
             self._settle(fits, out)
-            if out:
-                found.append((row, n_wheels, out))
-                self._mark(row)
+            emit(row, out)
 
         row = 0
         if self._job is not None:
@@ -440,9 +442,7 @@ class Estimator:
             out: list[EventResult] = []
             self._launch(taken, t_from, hist.window(row, t_from, t_to), out)
             if self._job is None:  # settled at once
-                if out:
-                    found.append((row, n_wheels, out))
-                    self._mark(row)
+                emit(row, out)
                 row += 1
                 continue
             fits, yields = _drain(self._job)
