@@ -4,7 +4,13 @@ One row per vehicle and wheel (CSV): the final estimate, its spread, the
 observations accepted, the state, the time span of the vehicle's logs, and flags
 for a wheel that deviates by more than ``--threshold-bar`` from the median of
 the vehicle's other wheels, or from the nominal constant the filter starts from
-(``estimator.filter.initial_bar``). docs/fleet.md describes the columns.
+(``estimator.filter.initial_bar``). A wheel's brake drifting over the months is
+the maintenance signal: the least-squares line through the daily means of its
+accepted observations (:class:`Trend`) gives its drift per 30 days with a
+standard error, and a wheel is flagged when the drift is both material
+(``--drift-bar``) and clear of the noise (three standard errors), given
+observations on five days or more spanning ``--drift-min-days``. docs/fleet.md
+describes the columns.
 
 The vehicle of a log is its parent directory's name, or what a mapping CSV
 (``path,vehicle``; a path may be a directory) says. A vehicle's logs are replayed
@@ -64,7 +70,19 @@ COLUMNS = (
     "flag_others",
     "dev_nominal_bar",
     "flag_nominal",
+    "obs_days",
+    "obs_span_days",
+    "drift_bar_per_30d",
+    "drift_se_bar_per_30d",
+    "flag_drift",
 )
+
+#: the columns :func:`flags` fills (empty where a figure is not known)
+FLAG_COLUMNS = COLUMNS[COLUMNS.index("others_median_bar") : COLUMNS.index("obs_days")]
+DRIFT_COLUMNS = COLUMNS[COLUMNS.index("obs_days") :]
+
+#: a drift is given from observations on at least this many days (``flag_drift``)
+MIN_DRIFT_DAYS = 5
 
 
 @dataclass(frozen=True)
@@ -95,6 +113,68 @@ class FleetResult:
     problems: list[tuple[str, str]]
     nominal_bar: float
     threshold_bar: float
+    drift_bar: float = 0.05
+    drift_min_days: float = 7.0
+
+
+@dataclass
+class Trend:
+    """The drift of a wheel's observations: the least-squares line through its daily
+    means (UTC days) against time.
+
+    Daily means, not the single observations: the observations of one day share its
+    conditions (load, temperature, the roads driven), so their errors are not
+    independent, and a line through them all would claim a standard error many
+    times too small (a steady brake over three 2-minute drives came out "drifting"
+    at 4.5 standard errors). The day is the unit the errors are independent over,
+    and the residuals of the daily means give the standard error honestly. Only
+    per-day sums are kept: months of observations never sit in memory.
+
+    >>> tr = Trend()
+    >>> for day, p in [(0, 0.40), (10, 0.46), (20, 0.50)]:
+    ...     tr.add(day * 86400.0 + 3600.0, p)
+    >>> slope, se = tr.drift()
+    >>> round(slope, 6), round(se, 6), tr.days, tr.span_s / 86400
+    (0.15, 0.017321, 3, 20.0)
+    """
+
+    #: per UTC day: (observations, sum of their times since the day began, sum of p)
+    by_day: dict[int, tuple[int, float, float]] = field(default_factory=dict)
+    t_min: float = math.inf
+    t_max: float = -math.inf
+
+    def add(self, t: float, p: float) -> None:
+        day = math.floor(t / 86400.0)
+        n, st, sp = self.by_day.get(day, (0, 0.0, 0.0))
+        self.by_day[day] = (n + 1, st + (t - day * 86400.0), sp + p)
+        self.t_min, self.t_max = min(self.t_min, t), max(self.t_max, t)
+
+    @property
+    def days(self) -> int:
+        """Days with an observation."""
+        return len(self.by_day)
+
+    @property
+    def span_s(self) -> float:
+        return self.t_max - self.t_min if self.by_day else 0.0
+
+    def drift(self) -> tuple[float, float] | None:
+        """The slope in bar per 30 days and its standard error, or None below three
+        days (no residual to judge the line by)."""
+        if len(self.by_day) < 3:
+            return None
+        # times in days since the first day, so nothing large cancels
+        first = min(self.by_day)
+        pts = [(d - first + st / n / 86400.0, sp / n) for d, (n, st, sp) in self.by_day.items()]
+        k = len(pts)
+        mt = math.fsum(t for t, _ in pts) / k
+        mp = math.fsum(p for _, p in pts) / k
+        ctt = math.fsum((t - mt) ** 2 for t, _ in pts)
+        ctp = math.fsum((t - mt) * (p - mp) for t, p in pts)
+        slope = ctp / ctt
+        ss = math.fsum((p - mp - slope * (t - mt)) ** 2 for t, p in pts)
+        se = math.sqrt(ss / (k - 2) / ctt)
+        return slope * 30.0, se * 30.0
 
 
 # -- finding logs and vehicles ---------------------------------------------------------------
@@ -200,6 +280,7 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
     state: dict[str, dict[str, float]] | None = None
     obs: dict[str, int] = {}
     rej: dict[str, int] = {}
+    trends: dict[str, Trend] = {}
     last: dict[str, Any] | None = None
     for p in sorted(job.paths, key=lambda q: (first_time(q), q)):
         try:
@@ -233,6 +314,9 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
         for name, w in report["wheels"].items():
             obs[name] = obs.get(name, 0) + len(w["observations"])
             rej[name] = rej.get(name, 0) + len(w["rejected_events"])
+            trend = trends.setdefault(name, Trend())
+            for o in w["observations"]:
+                trend.add(o["t"], o["pressure_bar"])
     if last is not None:
         for name, w in last["wheels"].items():
             res.wheels[name] = {
@@ -241,6 +325,9 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
                 "observations": obs[name],
                 "rejected": rej[name],
                 "state": w["state"],
+                "days": trends[name].days,
+                "span_s": trends[name].span_s,
+                "drift": trends[name].drift(),
             }
     return res
 
@@ -258,7 +345,7 @@ def flags(
     """
     out: dict[str, dict[str, Any]] = {}
     for name, est in estimates.items():
-        row: dict[str, Any] = dict.fromkeys(COLUMNS[12:], "")
+        row: dict[str, Any] = dict.fromkeys(FLAG_COLUMNS, "")
         if est is not None:
             others = [v for k, v in estimates.items() if k != name and v is not None]
             if others:
@@ -272,6 +359,37 @@ def flags(
     return out
 
 
+def drift_flags(
+    days: int, span_s: float, drift: tuple[float, float] | None, *, limit: float, min_days: float
+) -> dict[str, Any]:
+    """The drift columns of one wheel: the drift is given for observations on at
+    least :data:`MIN_DRIFT_DAYS` days spanning ``min_days`` or more (a line through
+    a few days says little about months), and flagged when it exceeds ``limit`` bar
+    per 30 days and three standard errors.
+
+    >>> drift_flags(6, 20 * 86400.0, (0.15, 0.03), limit=0.05, min_days=7.0)["flag_drift"]
+    1
+    >>> drift_flags(6, 20 * 86400.0, (0.15, 0.06), limit=0.05, min_days=7.0)["flag_drift"]
+    0
+    >>> drift_flags(6, 86400.0, (0.15, 0.03), limit=0.05, min_days=7.0)["drift_bar_per_30d"]
+    ''
+    """
+    row: dict[str, Any] = dict.fromkeys(DRIFT_COLUMNS, "")
+    row["obs_days"] = days
+    row["obs_span_days"] = round(span_s / 86400.0, 3)
+    if drift is not None and days >= MIN_DRIFT_DAYS and span_s >= min_days * 86400.0:
+        slope, se = drift
+        row["drift_bar_per_30d"] = round(slope, 6)
+        row["drift_se_bar_per_30d"] = round(se, 6)
+        row["flag_drift"] = int(abs(slope) > limit and abs(slope) > 3.0 * se)
+    return row
+
+
+def flagged(row: dict[str, Any]) -> bool:
+    """Whether a table row has any flag set."""
+    return any(row[k] == 1 for k in ("flag_others", "flag_nominal", "flag_drift"))
+
+
 def _utc(t: float | None) -> str:
     if t is None:
         return ""
@@ -279,7 +397,12 @@ def _utc(t: float | None) -> str:
 
 
 def table(
-    results: Iterable[VehicleResult], *, nominal: float, threshold: float
+    results: Iterable[VehicleResult],
+    *,
+    nominal: float,
+    threshold: float,
+    drift_bar: float = 0.05,
+    drift_min_days: float = 7.0,
 ) -> list[dict[str, Any]]:
     """The CSV rows, sorted by vehicle, wheels in the vehicle's own order."""
     rows = []
@@ -305,6 +428,9 @@ def table(
                     "t_first_utc": _utc(res.t_first),
                     "t_last_utc": _utc(res.t_last),
                     **fl[name],
+                    **drift_flags(
+                        w["days"], w["span_s"], w["drift"], limit=drift_bar, min_days=drift_min_days
+                    ),
                 }
             )
     return rows
@@ -366,6 +492,8 @@ def run_fleet(
     profile: str | None = None,
     mapping: str | Path | None = None,
     threshold_bar: float = 0.05,
+    drift_bar: float = 0.05,
+    drift_min_days: float = 7.0,
     dask: str | None = None,
     dask_processes: bool = True,
     progress: bool = False,
@@ -393,8 +521,14 @@ def run_fleet(
     for res in sorted(results, key=lambda r: r.vehicle):
         problems.extend(res.problems)
     nominal = config.estimator.filter.initial_bar
-    rows = table(results, nominal=nominal, threshold=threshold_bar)
-    return FleetResult(rows, problems, nominal, threshold_bar)
+    rows = table(
+        results,
+        nominal=nominal,
+        threshold=threshold_bar,
+        drift_bar=drift_bar,
+        drift_min_days=drift_min_days,
+    )
+    return FleetResult(rows, problems, nominal, threshold_bar, drift_bar, drift_min_days)
 
 
 # -- command line ----------------------------------------------------------------------------
@@ -424,6 +558,18 @@ def register(sub: Any) -> None:
         default=0.05,
         help="flag a wheel this far from its vehicle's other wheels or the nominal (bar)",
     )
+    p.add_argument(
+        "--drift-bar",
+        type=float,
+        default=0.05,
+        help="flag a wheel whose observations drift more than this per 30 days (bar)",
+    )
+    p.add_argument(
+        "--drift-min-days",
+        type=float,
+        default=7.0,
+        help="give a drift only for observations spanning at least this many days (and 5 days)",
+    )
     p.add_argument("--plot", metavar="FLEET.png", help="draw the fleet's distribution")
     p.add_argument(
         "--dask",
@@ -442,6 +588,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--jobs must be >= 1")
     if not args.threshold_bar > 0:
         raise UsageError("--threshold-bar must be > 0")
+    if not args.drift_bar > 0:
+        raise UsageError("--drift-bar must be > 0")
+    if not args.drift_min_days >= 0:
+        raise UsageError("--drift-min-days must be >= 0")
     try:
         result = run_fleet(
             args.inputs,
@@ -450,6 +600,8 @@ def run(args: argparse.Namespace) -> int:
             profile=args.profile,
             mapping=args.mapping,
             threshold_bar=args.threshold_bar,
+            drift_bar=args.drift_bar,
+            drift_min_days=args.drift_min_days,
             dask=args.dask,
             progress=not args.quiet,
         )
@@ -468,9 +620,10 @@ def run(args: argparse.Namespace) -> int:
         plot_fleet(result, args.plot)
     if not args.quiet:
         vehicles = len({r["vehicle"] for r in result.rows})
-        flagged = sum(1 for r in result.rows if r["flag_others"] == 1 or r["flag_nominal"] == 1)
+        n_flag = sum(1 for r in result.rows if flagged(r))
         print(
-            f"{vehicles} vehicles, {len(result.rows)} wheels, {flagged} flagged "
-            f"(> {result.threshold_bar} bar); {len(result.problems)} files skipped -> {args.out}"
+            f"{vehicles} vehicles, {len(result.rows)} wheels, {n_flag} flagged "
+            f"(> {result.threshold_bar} bar off, or > {result.drift_bar} bar per 30 days); "
+            f"{len(result.problems)} files skipped -> {args.out}"
         )
     return 0 if result.rows else 1

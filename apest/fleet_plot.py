@@ -2,14 +2,17 @@
 
 Left: every wheel's estimate with its spread, one column per wheel position,
 flagged wheels in red and labelled with their vehicle, the nominal constant and
-its threshold band. Right: the distribution of all estimates.
+its threshold band. Middle: every wheel's drift per 30 days with its standard
+error, drifting wheels in red, for the wheels observed over enough days. Right:
+the distribution of all estimates.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from apest.fleet import FleetResult
@@ -24,8 +27,8 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
 
     rows = [r for r in result.rows if r["estimate_bar"] != ""]
     wheels = list(dict.fromkeys(r["wheel"] for r in result.rows))
-    fig, (ax, hx) = plt.subplots(
-        1, 2, figsize=(12, 5), gridspec_kw={"width_ratios": [3, 2]}, constrained_layout=True
+    fig, (ax, dx, hx) = plt.subplots(
+        1, 3, figsize=(16, 5), gridspec_kw={"width_ratios": [3, 2, 2]}, constrained_layout=True
     )
     nom, thr = result.nominal_bar, result.threshold_bar
     for a in (ax,):
@@ -33,8 +36,13 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
         a.axhline(nom, color="0.5", lw=1)
     vehicles = sorted({r["vehicle"] for r in rows})
     jitter = {v: (i / max(1, len(vehicles) - 1) - 0.5) * 0.5 for i, v in enumerate(vehicles)}
+
+    def xpos(r: dict[str, Any]) -> float:
+        """The row's wheel position, a vehicle's wheels side by side across the column."""
+        return wheels.index(r["wheel"]) + (jitter[r["vehicle"]] if len(vehicles) > 1 else 0.0)
+
     for r in rows:
-        x = wheels.index(r["wheel"]) + (jitter[r["vehicle"]] if len(vehicles) > 1 else 0.0)
+        x = xpos(r)
         flagged = r["flag_others"] == 1 or r["flag_nominal"] == 1
         colour = "tab:red" if flagged else "tab:blue"
         ax.errorbar(
@@ -63,6 +71,7 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
     ax.plot([], [], "o", color="tab:blue", label="within the threshold")
     ax.legend(loc="best", fontsize=8)
     ax.grid(axis="y", alpha=0.3)
+    _drift_panel(dx, result, wheels, xpos)
     values = [float(r["estimate_bar"]) for r in rows]
     if values:
         lo = math.floor(min(values) * 100) / 100
@@ -75,3 +84,53 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
     hx.grid(alpha=0.3)
     fig.savefig(out, dpi=110)
     plt.close(fig)
+
+
+def _drift_panel(
+    dx: Any, result: FleetResult, wheels: list[str], xpos: Callable[[dict[str, Any]], float]
+) -> None:
+    """Each wheel's drift per 30 days (± one standard error) by wheel position."""
+    rows = [r for r in result.rows if r["drift_bar_per_30d"] != ""]
+    lim = result.drift_bar
+    dx.axhspan(-lim, lim, color="0.9", label=f"± {lim:g} bar per 30 days")
+    dx.axhline(0.0, color="0.5", lw=1)
+    for r in rows:
+        x = xpos(r)
+        colour = "tab:red" if r["flag_drift"] == 1 else "tab:blue"
+        dx.errorbar(
+            x,
+            r["drift_bar_per_30d"],
+            yerr=r["drift_se_bar_per_30d"],
+            fmt="o",
+            color=colour,
+            ms=5,
+            capsize=3,
+        )
+        if r["flag_drift"] == 1:
+            dx.annotate(
+                r["vehicle"],
+                (x, r["drift_bar_per_30d"]),
+                xytext=(6, 0),
+                textcoords="offset points",
+                fontsize=8,
+                color=colour,
+                va="center",
+            )
+    if not rows:
+        dx.text(
+            0.5,
+            0.5,
+            f"no wheel observed over {result.drift_min_days:g} days or more",
+            transform=dx.transAxes,
+            ha="center",
+            va="center",
+            color="0.4",
+        )
+    n_flag = sum(1 for r in rows if r["flag_drift"] == 1)
+    dx.set_xticks(range(len(wheels)), wheels)
+    dx.set_xlim(-0.7, len(wheels) - 0.3)
+    dx.set_xlabel("wheel")
+    dx.set_ylabel("drift of the observations (bar per 30 days)")
+    dx.set_title(f"drift: {len(rows)} wheels with a trend, {n_flag} drifting (red, ± 1 s.e.)")
+    dx.legend(loc="best", fontsize=8)
+    dx.grid(axis="y", alpha=0.3)

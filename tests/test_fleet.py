@@ -8,15 +8,19 @@ from __future__ import annotations
 
 import csv
 import gzip
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from apest.cli import main
 from apest.config import load_config
 from apest.engine import Engine
 from apest.fastreplay import replay_with
-from apest.fleet import COLUMNS, FleetResult, run_fleet
+from apest.fleet import COLUMNS, FleetResult, Trend, run_fleet
 from apest.sim.command import write_outputs
 
 SHIFT_S = 1000.0
@@ -158,4 +162,89 @@ def test_plot_is_written(result: FleetResult, tmp_path: Path) -> None:
 
     png = tmp_path / "fleet.png"
     plot_fleet(result, png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20000
+
+
+# -- drift: a truck whose RL brake needs more pressure week after week, and a steady one ----
+
+DAY_S = 86400.0
+#: the logs' days; the drifting truck's RL brake gains 0.05 bar from one to the next
+DRIFT_DAYS = (0, 5, 10, 15, 20, 25)
+
+
+@pytest.fixture(scope="module")
+def drift_result(tmp_path_factory: pytest.TempPathFactory) -> FleetResult:
+    root = tmp_path_factory.mktemp("drift")
+    for truck, gain in (("drifter", 0.05), ("steady", 0.0)):
+        d = root / "logs" / truck
+        for i, day in enumerate(DRIFT_DAYS):
+            rl = 0.40 + gain * i
+            brakes = f"{{ FL = 0.40, FR = 0.40, RL = {rl:.2f}, RR = 0.40 }}"
+            sc = _scenario(root / f"{truck}{i}.toml", brakes)
+            write_outputs(str(sc), 10 + i, d / "tmp.log", root / "t.json", 120.0)
+            _shift(d / "tmp.log", d / f"day{day:02d}.log", day * DAY_S)
+    return run_fleet([root / "logs"])
+
+
+def test_a_drifting_brake_is_flagged_and_the_steady_ones_are_not(
+    drift_result: FleetResult,
+) -> None:
+    rows = _rows(drift_result)
+    rl = rows["drifter", "RL"]
+    # 0.05 bar per 5 days is 0.3 bar per 30 days
+    assert float(rl["drift_bar_per_30d"]) == pytest.approx(0.3, abs=0.05)  # type: ignore[arg-type]
+    assert 0 < float(rl["drift_se_bar_per_30d"]) < 0.05  # type: ignore[arg-type]
+    assert rl["flag_drift"] == 1
+    for key, r in rows.items():
+        assert r["obs_days"] == len(DRIFT_DAYS), key
+        assert float(r["obs_span_days"]) == pytest.approx(25.0, abs=0.01)  # type: ignore[arg-type]
+        if key != ("drifter", "RL"):
+            assert abs(float(r["drift_bar_per_30d"])) < 0.05, (key, r)  # type: ignore[arg-type]
+            assert r["flag_drift"] == 0, (key, r)
+
+
+def test_no_drift_is_given_over_a_short_span(result: FleetResult) -> None:
+    for r in result.rows:  # two logs 1000 s apart: one day, under the 7 days asked for
+        assert r["obs_days"] == 1 and float(r["obs_span_days"]) < 0.02  # type: ignore[arg-type]
+        assert r["drift_bar_per_30d"] == r["drift_se_bar_per_30d"] == r["flag_drift"] == ""
+
+
+def test_drift_needs_five_days_even_over_a_long_span() -> None:
+    from apest.fleet import drift_flags
+
+    assert drift_flags(4, 25 * DAY_S, (0.3, 0.01), limit=0.05, min_days=7.0)["flag_drift"] == ""
+    assert drift_flags(5, 25 * DAY_S, (0.3, 0.01), limit=0.05, min_days=7.0)["flag_drift"] == 1
+    assert drift_flags(5, 6 * DAY_S, (0.3, 0.01), limit=0.05, min_days=7.0)["flag_drift"] == ""
+
+
+@given(st.lists(st.tuples(st.floats(0.0, 1e8), st.floats(0.0, 2.0)), min_size=3, max_size=40))
+def test_trend_is_the_least_squares_line_through_the_daily_means(
+    pts: list[tuple[float, float]],
+) -> None:
+    tr = Trend()
+    days: dict[int, list[tuple[float, float]]] = {}
+    for t, p in pts:
+        tr.add(t, p)
+        days.setdefault(int(t // DAY_S), []).append((t, p))
+    means = np.array([np.mean(v, axis=0) for v in days.values()])
+    got = tr.drift()
+    assert tr.days == len(days)
+    assert tr.span_s == pytest.approx(max(t for t, _ in pts) - min(t for t, _ in pts))
+    if len(days) < 3:
+        assert got is None
+        return
+    assert got is not None
+    ts, ps = means[:, 0] / DAY_S, means[:, 1]
+    (slope, icpt), cov = np.polyfit(ts - ts.min(), ps, 1, cov="unscaled")
+    res = ps - np.polyval([slope, icpt], ts - ts.min())
+    se = math.sqrt(float(res @ res) / (len(ts) - 2) * cov[0, 0])
+    assert got[0] == pytest.approx(30 * slope, rel=1e-6, abs=1e-9)
+    assert got[1] == pytest.approx(30 * se, rel=1e-5, abs=1e-9)
+
+
+def test_drift_plot_is_written(drift_result: FleetResult, tmp_path: Path) -> None:
+    from apest.fleet_plot import plot_fleet
+
+    png = tmp_path / "drift.png"
+    plot_fleet(drift_result, png)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20000
