@@ -1,6 +1,6 @@
 """``apest fleet``: replay many vehicles' logs and tabulate every wheel's estimate.
 
-One row per vehicle and wheel (CSV): the final estimate, its spread, the
+One row per vehicle and wheel (CSV, or Parquet): the final estimate, its spread, the
 observations accepted, the state, the time span of the vehicle's logs, and flags
 for a wheel that deviates by more than ``--threshold-bar`` from the median of
 the vehicle's other wheels, or from the nominal constant the filter starts from
@@ -443,6 +443,57 @@ def write_csv(rows: Sequence[dict[str, Any]], out: str | Path) -> None:
         w.writerows(rows)
 
 
+#: each column's type in Parquet (:func:`write_parquet`)
+PARQUET_KINDS = {
+    **dict.fromkeys(("vehicle", "wheel", "state"), "str"),
+    **dict.fromkeys(("observations", "rejected", "logs", "obs_days"), "int"),
+    **dict.fromkeys(("flag_others", "flag_nominal", "flag_drift"), "flag"),
+    **dict.fromkeys(("t_first_utc", "t_last_utc"), "time"),
+}
+
+
+def _pyarrow() -> tuple[Any, Any]:
+    """pyarrow and pyarrow.parquet (untyped: kept Any), or a RuntimeError saying how
+    to install them."""
+    try:
+        return importlib.import_module("pyarrow"), importlib.import_module("pyarrow.parquet")
+    except ImportError:
+        raise RuntimeError("a .parquet table needs pyarrow: pip install 'apest[parquet]'") from None
+
+
+def write_parquet(rows: Sequence[dict[str, Any]], out: str | Path) -> None:
+    """The table as Parquet, typed: text, 64-bit integers and floats, booleans for
+    the flags, UTC timestamps for the ``*_utc`` columns; an empty CSV cell is null."""
+    pa, pq = _pyarrow()
+    types = {
+        "str": pa.string(),
+        "int": pa.int64(),
+        "float": pa.float64(),
+        "flag": pa.bool_(),
+        "time": pa.timestamp("ms", tz="UTC"),  # Parquet has no seconds unit
+    }
+
+    def value(kind: str, v: Any) -> Any:
+        if v == "" or v is None:
+            return None
+        if kind == "time":
+            return datetime.fromisoformat(str(v).replace("Z", "+00:00"))
+        return {"str": str, "int": int, "float": float, "flag": bool}[kind](v)
+
+    kinds = [(c, PARQUET_KINDS.get(c, "float")) for c in COLUMNS]
+    schema = pa.schema([(c, types[k]) for c, k in kinds])
+    arrays = [pa.array([value(k, r[c]) for r in rows], type=types[k]) for c, k in kinds]
+    pq.write_table(pa.Table.from_arrays(arrays, schema=schema), str(out))
+
+
+def write_table(rows: Sequence[dict[str, Any]], out: str | Path) -> None:
+    """CSV, or Parquet for a ``.parquet`` name."""
+    if str(out).endswith(".parquet"):
+        write_parquet(rows, out)
+    else:
+        write_csv(rows, out)
+
+
 # -- running ---------------------------------------------------------------------------------
 
 
@@ -545,7 +596,12 @@ def register(sub: Any) -> None:
         ),
     )
     p.add_argument("inputs", nargs="+", metavar="LOGS_OR_DIRS", help="log files or directories")
-    p.add_argument("--out", required=True, metavar="FLEET.csv", help="the table to write")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="FLEET.csv",
+        help="the table to write: CSV, or Parquet if the name ends in .parquet",
+    )
     p.add_argument("--jobs", "-j", type=int, default=1, help="parallel vehicles (processes)")
     p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
     p.add_argument("--profile", choices=["default", "thesis"], help="override estimator.profile")
@@ -592,6 +648,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--drift-bar must be > 0")
     if not args.drift_min_days >= 0:
         raise UsageError("--drift-min-days must be >= 0")
+    if args.out.endswith(".parquet"):
+        try:
+            _pyarrow()  # before hours of replay, not after
+        except RuntimeError as exc:
+            raise UsageError(str(exc)) from None
     try:
         result = run_fleet(
             args.inputs,
@@ -613,7 +674,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"apest fleet: skipped {path}: {why}", file=sys.stderr)
     if not result.rows:
         print("apest fleet: no vehicle could be replayed", file=sys.stderr)
-    write_csv(result.rows, args.out)
+    write_table(result.rows, args.out)
     if args.plot:
         from apest.fleet_plot import plot_fleet
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import gzip
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -248,3 +249,44 @@ def test_drift_plot_is_written(drift_result: FleetResult, tmp_path: Path) -> Non
     png = tmp_path / "drift.png"
     plot_fleet(drift_result, png)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20000
+
+
+def test_parquet_table_is_the_csv_typed(fleet_dir: Path, tmp_path: Path) -> None:
+    pq = pytest.importorskip("pyarrow.parquet")
+    csv_out, pq_out = tmp_path / "fleet.csv", tmp_path / "fleet.parquet"
+    for out in (csv_out, pq_out):
+        assert main(["fleet", str(fleet_dir), "--out", str(out), "--quiet"]) == 0
+    with open(csv_out, newline="", encoding="utf-8") as fh:
+        want = list(csv.DictReader(fh))
+    got = pq.read_table(pq_out)
+    assert got.column_names == list(COLUMNS)
+    types = {f.name: str(f.type) for f in got.schema}
+    assert types["observations"] == "int64" and types["flag_others"] == "bool"
+    assert types["estimate_bar"] == "double" and types["t_first_utc"] == "timestamp[ms, tz=UTC]"
+    rows = got.to_pylist()
+    assert len(rows) == len(want) == 8
+    for g, w in zip(rows, want, strict=True):
+        for col in COLUMNS:
+            if w[col] == "":
+                assert g[col] is None, col
+            elif isinstance(g[col], bool):
+                assert g[col] == (w[col] == "1"), col
+            elif isinstance(g[col], float):
+                assert g[col] == float(w[col]), col
+            elif col.endswith("_utc"):
+                assert g[col].isoformat().replace("+00:00", "Z") == w[col], col
+            else:
+                assert str(g[col]) == w[col], col
+
+
+def test_parquet_without_pyarrow_is_a_usage_error_before_any_replay(
+    fleet_dir: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import fails as if not installed
+    monkeypatch.setattr("apest.fleet.run_fleet", lambda *a, **k: pytest.fail("replayed"))
+    code = main(["fleet", str(fleet_dir), "--out", str(tmp_path / "f.parquet"), "--quiet"])
+    assert code == 2
+    assert "pip install 'apest[parquet]'" in capsys.readouterr().err
