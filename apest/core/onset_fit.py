@@ -30,12 +30,12 @@ refined. Pressures are first reconstructed below the truncation step
 theta's variance, which the variance-aware filter uses.
 
 The fit is pure numpy on arrays the estimator buffered; it runs once per
-braking event, not per tick, in about 0.6 ms with one braked wheel and 1.7 ms
-with four. A score never builds a column of the full row length
-(:class:`_Design`): a column is a short vector of block sums, and a wheel's whole
-grid is scored by one small matrix product and a closed form on a few rows
-(:meth:`_Design.profile`), so the time goes to moving the coarse grid's columns
-through memory and to the number of numpy calls.
+braking event, not per tick, in about 0.6 ms with one braked wheel, 1.1 ms with
+two and 1.8-2.0 ms with four (2 shared cores). A score never builds a column of
+the full row length (:class:`_Design`): a column is a short vector of block sums,
+and a wheel's whole grid is scored by one small matrix product and a closed form
+on a few rows (:meth:`_Design.profile`), so the time goes to moving the coarse
+grid's columns through memory and to the number of numpy calls.
 """
 
 from __future__ import annotations
@@ -641,7 +641,7 @@ def fit_steps(
     """Fit the thetas of the ``braked`` wheels over one event (None for the others).
 
     A generator that returns the fits; it yields once, before the descent (the
-    whole fit takes 0.6-1.7 ms, so each step is well under one 100 Hz tick).
+    whole fit takes 0.6-2 ms, so each step is well under one 100 Hz tick).
     ``t`` (T,), ``speeds_kmh`` and ``pressures`` (n x T) from ``pre_s`` before the
     first rise on; the window is cut where a braked wheel reaches ``p_hi_bar``.
     ``theta0`` is one start of the descent (the current estimates; the best
@@ -764,7 +764,7 @@ def fit_steps(
     for pos, k in enumerate(idx_b):
         th_k = theta[pos]
         fine, ss_f = profiles.get(pos, (np.array([th_k]), np.array([np.inf])))
-        var = _curvature_variance(fine, ss_f, th_k, sigma2) * params.variance_inflation
+        var = _curvature_variance(fine, ss_f, sigma2) * params.variance_inflation
         ok, why = True, ""
         if k_slips[pos] <= 0 or g_body <= 0 or evidence[pos] < params.min_evidence:
             ok, why = False, "no_brake_response"
@@ -778,49 +778,41 @@ def fit_steps(
     return out
 
 
-def _curvature_variance(grid: FloatArray, ss: FloatArray, theta: float, sigma2: float) -> float:
+def _curvature_variance(grid: FloatArray, ss: FloatArray, sigma2: float) -> float:
     """var(theta) = sigma^2 / a for SS(theta) ~ a (theta - theta*)^2 + SS_min near the minimum.
 
-    The quadratic is fitted by least squares to the up to 11 grid points around the
-    minimum (the 3 x 3 normal equations on a scaled abscissa, in plain floats: they
-    are tiny); a non-finite SS among them leaves the curvature undefined.
+    The quadratic is fitted by least squares to the up to 11 points of the (evenly
+    spaced) grid around the minimum; its leading coefficient is then a fixed
+    combination of their SS, one per number of points (:func:`_leading`), over the
+    spacing squared. A non-finite SS among them leaves the curvature undefined.
 
     >>> g = np.linspace(0.39, 0.41, 11)
-    >>> round(_curvature_variance(g, 4e4 * (g - 0.4) ** 2 + 7.0, 0.4, 2.0), 9)
+    >>> round(_curvature_variance(g, 4e4 * (g - 0.4) ** 2 + 7.0, 2.0), 9)
     5e-05
     """
-    i = int(np.argmin(ss))
+    i = int(ss.argmin())
     lo, hi = max(0, i - 5), min(ss.size, i + 6)
     if hi - lo < 3:
-        return float(np.inf)
+        return math.inf
     ys = ss[lo:hi].tolist()
-    if not all(math.isfinite(v) for v in ys):
-        return float(np.inf)
-    xs = (grid[lo:hi] - theta).tolist()
-    scale = max(abs(v) for v in xs)
-    if scale <= 0.0:
-        return float(np.inf)
-    y0 = min(ys)
-    s = [0.0] * 5  # sums of u^k, k = 0..4
-    r = [0.0] * 3  # sums of u^k (y - y0), k = 0..2
-    for xv, yv in zip(xs, ys, strict=True):
-        u, w = xv / scale, yv - y0
-        uk = 1.0
-        for k in range(5):
-            s[k] += uk
-            if k < 3:
-                r[k] += uk * w
-            uk *= u
-    # the normal equations of y - y0 ~ a u^2 + b u + c, solved for a (Cramer's rule)
-    det = _det3(s[4], s[3], s[2], s[3], s[2], s[1], s[2], s[1], s[0])
-    if det <= 0.0:
-        return float(np.inf)
-    a = _det3(r[2], s[3], s[2], r[1], s[2], s[1], r[0], s[1], s[0]) / det / scale**2
-    return sigma2 / a if a > 0 else float(np.inf)
+    if not all(map(math.isfinite, ys)):
+        return math.inf
+    step = (float(grid[hi - 1]) - float(grid[lo])) / (hi - lo - 1)
+    if not step > 0.0:
+        return math.inf
+    y0 = ys[i - lo]
+    a = sum(map(operator.mul, _leading(hi - lo), [y - y0 for y in ys])) / (step * step)
+    return sigma2 / a if a > 0 else math.inf
 
 
-def _det3(
-    a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float, i: float
-) -> float:
-    """The determinant of [[a, b, c], [d, e, f], [g, h, i]]."""
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+@functools.lru_cache(maxsize=16)
+def _leading(k: int) -> list[float]:
+    """The weights that give the least-squares quadratic's leading coefficient from
+    its values at k evenly spaced points 0, 1, ..., k - 1.
+
+    >>> [round(v, 12) for v in _leading(3)]                     # the second difference / 2
+    [0.5, -1.0, 0.5]
+    """
+    u = np.arange(k, dtype=np.float64)
+    out: list[float] = np.linalg.pinv(np.column_stack([u * u, u, np.ones(k)]))[0].tolist()
+    return out
