@@ -83,6 +83,8 @@ DRIFT_COLUMNS = COLUMNS[COLUMNS.index("obs_days") :]
 
 #: a drift is given from observations on at least this many days (``flag_drift``)
 MIN_DRIFT_DAYS = 5
+#: the defaults of ``--drift-bar`` (bar per 30 days) and ``--drift-min-days``
+DRIFT_BAR, DRIFT_MIN_DAYS = 0.05, 7.0
 
 
 @dataclass(frozen=True)
@@ -113,8 +115,8 @@ class FleetResult:
     problems: list[tuple[str, str]]
     nominal_bar: float
     threshold_bar: float
-    drift_bar: float = 0.05
-    drift_min_days: float = 7.0
+    drift_bar: float = DRIFT_BAR
+    drift_min_days: float = DRIFT_MIN_DAYS
 
 
 @dataclass
@@ -401,8 +403,8 @@ def table(
     *,
     nominal: float,
     threshold: float,
-    drift_bar: float = 0.05,
-    drift_min_days: float = 7.0,
+    drift_bar: float = DRIFT_BAR,
+    drift_min_days: float = DRIFT_MIN_DAYS,
 ) -> list[dict[str, Any]]:
     """The CSV rows, sorted by vehicle, wheels in the vehicle's own order."""
     rows = []
@@ -543,8 +545,8 @@ def run_fleet(
     profile: str | None = None,
     mapping: str | Path | None = None,
     threshold_bar: float = 0.05,
-    drift_bar: float = 0.05,
-    drift_min_days: float = 7.0,
+    drift_bar: float = DRIFT_BAR,
+    drift_min_days: float = DRIFT_MIN_DAYS,
     dask: str | None = None,
     dask_processes: bool = True,
     progress: bool = False,
@@ -617,14 +619,17 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--drift-bar",
         type=float,
-        default=0.05,
+        default=DRIFT_BAR,
         help="flag a wheel whose observations drift more than this per 30 days (bar)",
     )
     p.add_argument(
         "--drift-min-days",
         type=float,
-        default=7.0,
-        help="give a drift only for observations spanning at least this many days (and 5 days)",
+        default=DRIFT_MIN_DAYS,
+        help=(
+            "give a drift only for observations spanning at least this many days "
+            f"(and on {MIN_DRIFT_DAYS} days or more)"
+        ),
     )
     p.add_argument("--plot", metavar="FLEET.png", help="draw the fleet's distribution")
     p.add_argument(

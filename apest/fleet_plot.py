@@ -38,7 +38,7 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
     jitter = {v: (i / max(1, len(vehicles) - 1) - 0.5) * 0.5 for i, v in enumerate(vehicles)}
 
     def xpos(r: dict[str, Any]) -> float:
-        """The row's wheel position, a vehicle's wheels side by side across the column."""
+        """The row's x: its wheel's column, the vehicles spread across the column."""
         return wheels.index(r["wheel"]) + (jitter[r["vehicle"]] if len(vehicles) > 1 else 0.0)
 
     for r in rows:
