@@ -183,12 +183,32 @@ grep -qE ' 18FF2[0-3F]80#' "$CANDUMP_LOG" || {{ echo "apest never published"; ex
 """
 
 
+def replay_recorded_inputs(candump_text: str, drive: Drive, outdir: Path) -> dict[str, Any]:
+    """``apest replay`` of the input frames as candump recorded them on vcan0: the
+    drive as it went over the bus, with the guest's timing slips."""
+    lines = [
+        f"({ts:.6f}) vcan0 {ident:08X}#{data.hex().upper()}"
+        for ts, _chan, ident, ext, data in parse_candump(candump_text)
+        if ext and ident & 0xFF == 0x0B
+    ]
+    log, report = outdir / "on_bus.log", outdir / "on_bus.json"
+    log.write_text("\n".join(lines) + "\n")
+    rep = apest("replay", str(log), "--config", str(drive.config), "--json", str(report))
+    assert rep.returncode == 0, rep.stderr
+    out: dict[str, Any] = json.loads(report.read_text())
+    return out
+
+
 def check_against_replay(
-    estimates: dict[str, list[Estimate]], drive: Drive, last_input_t: float
+    estimates: dict[str, list[Estimate]],
+    replay: dict[str, Any],
+    last_input_t: float,
+    *,
+    tolerance_bar: float,
 ) -> None:
-    """The live daemon's final estimates against ``apest replay`` of the same log."""
+    """The live daemon's final estimates against an ``apest replay`` report."""
     for wheel in WHEELS:
-        ref = drive.replay["wheels"][wheel]
+        ref = replay["wheels"][wheel]
         assert ref["state"] == "valid", f"replay itself is not valid for {wheel}: {ref}"
         # while inputs flowed (state 3 = stale inputs, e.g. a late frame under TCG)
         live = [e for e in estimates[wheel] if e.t <= last_input_t and e.state != 3]
@@ -201,7 +221,7 @@ def check_against_replay(
         expect = STATE_VALID if last.count >= MIN_VALID else 1
         assert live[-1].state == expect, f"{wheel}: final live state {live[-1]}"
         assert last.count >= MIN_VALID - 1, (wheel, last)
-        assert last.pressure == pytest.approx(ref["estimate_bar"], abs=0.02, rel=0.05), (
+        assert last.pressure == pytest.approx(ref["estimate_bar"], abs=tolerance_bar), (
             wheel,
             last,
             ref["estimate_bar"],
@@ -299,7 +319,22 @@ echo "$rc" > {out}/daemon-rc.txt
         assert 0.05 <= statistics.median(gaps) <= 0.25, (wheel, statistics.median(gaps))
         counts = [e.count for e in est]
         assert counts == sorted(counts), f"{wheel} observation count went backwards"
-    check_against_replay(estimates, drive, last_input_t)
+    # against the drive as it went over the bus (what the daemon really saw), and
+    # against the log as written, which the guest's timing slips under TCG move a
+    # little: with three or four observations, one that moves by 0.06 bar moves the
+    # estimate by 0.02 (seen: 0.366 live against 0.388 of the log, 0.371 on the bus).
+    # Even on the bus the daemon's ticks fall 8 ms after the wheel-speed frame and
+    # replay's 5 ms, so a late frame can land in a different tick (seen: 0.015).
+    # The tolerances are tests/test_daemon.py's
+    on_bus = replay_recorded_inputs(dump, drive, tmp_path)
+    for wheel in WHEELS:
+        print(
+            f"{wheel}: live {estimates[wheel][-1].pressure:.3f}, replay on bus "
+            f"{on_bus['wheels'][wheel]['estimate_bar']}, of the log "
+            f"{drive.replay['wheels'][wheel]['estimate_bar']}"
+        )
+    check_against_replay(estimates, on_bus, last_input_t, tolerance_bar=0.03)
+    check_against_replay(estimates, drive.replay, last_input_t, tolerance_bar=0.05)
 
 
 # --------------------------------------------------------------------------- scenario 2
