@@ -31,9 +31,8 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
         1, 3, figsize=(16, 5), gridspec_kw={"width_ratios": [3, 2, 2]}, constrained_layout=True
     )
     nom, thr = result.nominal_bar, result.threshold_bar
-    for a in (ax,):
-        a.axhspan(nom - thr, nom + thr, color="0.9", label=f"nominal {nom:g} ± {thr:g} bar")
-        a.axhline(nom, color="0.5", lw=1)
+    ax.axhspan(nom - thr, nom + thr, color="0.9", label=f"nominal {nom:g} ± {thr:g} bar")
+    ax.axhline(nom, color="0.5", lw=1)
     vehicles = sorted({r["vehicle"] for r in rows})
     jitter = {v: (i / max(1, len(vehicles) - 1) - 0.5) * 0.5 for i, v in enumerate(vehicles)}
 
@@ -41,28 +40,11 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
         """The row's x: its wheel's column, the vehicles spread across the column."""
         return wheels.index(r["wheel"]) + (jitter[r["vehicle"]] if len(vehicles) > 1 else 0.0)
 
-    for r in rows:
-        x = xpos(r)
-        flagged = r["flag_others"] == 1 or r["flag_nominal"] == 1
-        colour = "tab:red" if flagged else "tab:blue"
-        ax.errorbar(
-            x, r["estimate_bar"], yerr=r["spread_bar"], fmt="o", color=colour, ms=5, capsize=3
-        )
-        if flagged:
-            ax.annotate(
-                r["vehicle"],
-                (x, r["estimate_bar"]),
-                xytext=(6, 0),
-                textcoords="offset points",
-                fontsize=8,
-                color=colour,
-                va="center",
-            )
-    ax.set_xticks(range(len(wheels)), wheels)
-    ax.set_xlim(-0.7, len(wheels) - 0.3)
-    ax.set_xlabel("wheel")
+    n_flag = _by_wheel(
+        ax, rows, wheels, xpos, "estimate_bar", "spread_bar",
+        lambda r: r["flag_others"] == 1 or r["flag_nominal"] == 1,
+    )  # fmt: skip
     ax.set_ylabel("application pressure estimate (bar)")
-    n_flag = sum(1 for r in rows if r["flag_others"] == 1 or r["flag_nominal"] == 1)
     ax.set_title(
         f"{len(vehicles)} vehicles, {len(rows)} wheels with an estimate, "
         f"{n_flag} flagged (red, ± 1 spread)"
@@ -70,7 +52,6 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
     ax.plot([], [], "o", color="tab:red", label="flagged: off its other wheels or the nominal")
     ax.plot([], [], "o", color="tab:blue", label="within the threshold")
     ax.legend(loc="best", fontsize=8)
-    ax.grid(axis="y", alpha=0.3)
     _drift_panel(dx, result, wheels, xpos)
     values = [float(r["estimate_bar"]) for r in rows]
     if values:
@@ -86,6 +67,40 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
     plt.close(fig)
 
 
+def _by_wheel(
+    axes: Any,
+    rows: list[dict[str, Any]],
+    wheels: list[str],
+    xpos: Callable[[dict[str, Any]], float],
+    key: str,
+    err_key: str,
+    is_flagged: Callable[[dict[str, Any]], bool],
+) -> int:
+    """Each row's ``key`` ± ``err_key`` in its wheel's column, flagged rows in red and
+    labelled with their vehicle; returns how many were flagged."""
+    n_flag = 0
+    for r in rows:
+        x, y, flagged = xpos(r), r[key], is_flagged(r)
+        colour = "tab:red" if flagged else "tab:blue"
+        axes.errorbar(x, y, yerr=r[err_key], fmt="o", color=colour, ms=5, capsize=3)
+        if flagged:
+            n_flag += 1
+            axes.annotate(
+                r["vehicle"],
+                (x, y),
+                xytext=(6, 0),
+                textcoords="offset points",
+                fontsize=8,
+                color=colour,
+                va="center",
+            )
+    axes.set_xticks(range(len(wheels)), wheels)
+    axes.set_xlim(-0.7, len(wheels) - 0.3)
+    axes.set_xlabel("wheel")
+    axes.grid(axis="y", alpha=0.3)
+    return n_flag
+
+
 def _drift_panel(
     dx: Any, result: FleetResult, wheels: list[str], xpos: Callable[[dict[str, Any]], float]
 ) -> None:
@@ -94,28 +109,10 @@ def _drift_panel(
     lim = result.drift_bar
     dx.axhspan(-lim, lim, color="0.9", label=f"± {lim:g} bar per 30 days")
     dx.axhline(0.0, color="0.5", lw=1)
-    for r in rows:
-        x = xpos(r)
-        colour = "tab:red" if r["flag_drift"] == 1 else "tab:blue"
-        dx.errorbar(
-            x,
-            r["drift_bar_per_30d"],
-            yerr=r["drift_se_bar_per_30d"],
-            fmt="o",
-            color=colour,
-            ms=5,
-            capsize=3,
-        )
-        if r["flag_drift"] == 1:
-            dx.annotate(
-                r["vehicle"],
-                (x, r["drift_bar_per_30d"]),
-                xytext=(6, 0),
-                textcoords="offset points",
-                fontsize=8,
-                color=colour,
-                va="center",
-            )
+    n_flag = _by_wheel(
+        dx, rows, wheels, xpos, "drift_bar_per_30d", "drift_se_bar_per_30d",
+        lambda r: r["flag_drift"] == 1,
+    )  # fmt: skip
     if not rows:
         dx.text(
             0.5,
@@ -126,11 +123,6 @@ def _drift_panel(
             va="center",
             color="0.4",
         )
-    n_flag = sum(1 for r in rows if r["flag_drift"] == 1)
-    dx.set_xticks(range(len(wheels)), wheels)
-    dx.set_xlim(-0.7, len(wheels) - 0.3)
-    dx.set_xlabel("wheel")
     dx.set_ylabel("drift of the observations (bar per 30 days)")
     dx.set_title(f"drift: {len(rows)} wheels with a trend, {n_flag} drifting (red, ± 1 s.e.)")
     dx.legend(loc="best", fontsize=8)
-    dx.grid(axis="y", alpha=0.3)
