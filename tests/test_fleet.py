@@ -176,13 +176,13 @@ DRIFT_DAYS = (0, 5, 10, 15, 20, 25)
 @pytest.fixture(scope="module")
 def drift_result(tmp_path_factory: pytest.TempPathFactory) -> FleetResult:
     root = tmp_path_factory.mktemp("drift")
-    for truck, gain in (("drifter", 0.05), ("steady", 0.0)):
+    for seed, truck, gain in ((10, "drifter", 0.05), (20, "steady", 0.0)):
         d = root / "logs" / truck
         for i, day in enumerate(DRIFT_DAYS):
             rl = 0.40 + gain * i
             brakes = f"{{ FL = 0.40, FR = 0.40, RL = {rl:.2f}, RR = 0.40 }}"
             sc = _scenario(root / f"{truck}{i}.toml", brakes)
-            write_outputs(str(sc), 10 + i, d / "tmp.log", root / "t.json", 120.0)
+            write_outputs(str(sc), seed + i, d / "tmp.log", root / "t.json", 120.0)
             _shift(d / "tmp.log", d / f"day{day:02d}.log", day * DAY_S)
     return run_fleet([root / "logs"])
 
