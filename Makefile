@@ -34,6 +34,7 @@ vm: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/core_tick.py
 	$(BIN)/python bench/replay_speed.py
+	$(BIN)/python bench/fit_speed.py
 	$(BIN)/python bench/daemon_load.py --duration 30
 	$(BIN)/python bench/observer_lag.py
 
