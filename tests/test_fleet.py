@@ -290,3 +290,25 @@ def test_parquet_without_pyarrow_is_a_usage_error_before_any_replay(
     code = main(["fleet", str(fleet_dir), "--out", str(tmp_path / "f.parquet"), "--quiet"])
     assert code == 2
     assert "pip install 'apest[parquet]'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "says"),
+    [
+        ("--threshold-bar", "0", "--threshold-bar must be > 0"),
+        ("--drift-bar", "-0.1", "--drift-bar must be > 0"),
+        ("--drift-min-days", "-1", "--drift-min-days must be >= 0"),
+    ],
+)
+def test_bad_thresholds_are_usage_errors(
+    fleet_dir: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    flag: str,
+    value: str,
+    says: str,
+) -> None:
+    out = tmp_path / "f.csv"
+    assert main(["fleet", str(fleet_dir), "--out", str(out), flag, value, "--quiet"]) == 2
+    assert says in capsys.readouterr().err
+    assert not out.exists()
