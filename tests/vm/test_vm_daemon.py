@@ -322,9 +322,10 @@ echo "$rc" > {out}/daemon-rc.txt
     # against the drive as it went over the bus (what the daemon really saw), and
     # against the log as written, which the guest's timing slips under TCG move a
     # little: with three or four observations, one that moves by 0.06 bar moves the
-    # estimate by 0.02 (seen: 0.366 live against 0.388 of the log, 0.371 on the bus).
-    # Even on the bus the daemon's ticks fall 8 ms after the wheel-speed frame and
-    # replay's 5 ms, so a late frame can land in a different tick (seen: 0.015).
+    # estimate by 0.02 (seen: RR 0.366 live against 0.388 of the log; in the next run
+    # 0.374 live, 0.371 on the bus). Even on the bus the daemon's ticks fall 8 ms
+    # after the wheel-speed frame and replay's 5 ms, so a late frame can land in a
+    # different tick (seen once: 0.015; within 0.001 on every wheel in another run).
     # The tolerances are tests/test_daemon.py's
     on_bus = replay_recorded_inputs(dump, drive, tmp_path)
     for wheel in WHEELS:
