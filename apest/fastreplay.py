@@ -90,9 +90,7 @@ class _Schedule(TickClock):
         """Tick times and, per tick, the number of the chunk's frames applied before it."""
         if not len(t):
             return np.zeros(0), np.zeros(0, dtype=np.int64)
-        if self.next_tick == math.inf:  # the log's first frame sets the grid, ticks nothing
-            self.base = float(t[0]) + 0.5 * self.dt
-            self.next_tick = self.base
+        self.start(float(t[0]))  # the log's first frame sets the grid, ticks nothing
         prev = np.maximum.accumulate(np.concatenate(([self.t_max], t[:-1])))
         cand = t > prev  # a frame not later than an earlier one cannot start a tick
         cand &= ~self._inside_one_period(prev, t)
@@ -436,9 +434,8 @@ def replay_with(
             done += chunk_bytes
             bar.update(done)
         filler.finish(engine)
-        if sched.next_tick != math.inf:
-            run_tick(sched.next_tick)
-            sched.k += 1
+        if (last := sched.last_tick()) is not None:
+            run_tick(last)
     finally:
         bar.close()
         if out is not None:

@@ -157,6 +157,11 @@ class Trend:
         return len(self.by_day)
 
     @property
+    def count(self) -> int:
+        """Observations added."""
+        return sum(n for n, _, _ in self.by_day.values())
+
+    @property
     def span_s(self) -> float:
         return self.t_max - self.t_min if self.by_day else 0.0
 
@@ -280,7 +285,6 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
         res.problems.append((job.config_path or "<config>", str(exc)))
         return res
     state: dict[str, dict[str, float]] | None = None
-    obs: dict[str, int] = {}
     rej: dict[str, int] = {}
     trends: dict[str, Trend] = {}
     last: dict[str, Any] | None = None
@@ -314,7 +318,6 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
             res.t_first = lo if res.t_first is None else min(res.t_first, lo)
             res.t_last = hi if res.t_last is None else max(res.t_last, hi)
         for name, w in report["wheels"].items():
-            obs[name] = obs.get(name, 0) + len(w["observations"])
             rej[name] = rej.get(name, 0) + len(w["rejected_events"])
             trend = trends.setdefault(name, Trend())
             for o in w["observations"]:
@@ -324,7 +327,7 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
             res.wheels[name] = {
                 "estimate_bar": w["estimate_bar"],
                 "spread_bar": w["spread_bar"],
-                "observations": obs[name],
+                "observations": trends[name].count,
                 "rejected": rej[name],
                 "state": w["state"],
                 "days": trends[name].days,

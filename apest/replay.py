@@ -57,11 +57,22 @@ class TickClock:
     next_tick: float = math.inf
     k: int = 0  # ticks so far
 
-    def ticks_before(self, t: float) -> list[float]:
-        """The tick times a frame stamped ``t`` runs before it is applied."""
+    def start(self, t: float) -> None:
+        """Set the grid by the log's first frame, stamped ``t`` (later frames: no-op)."""
         if self.next_tick == math.inf:
             self.base = t + 0.5 * self.dt
             self.next_tick = self.base
+
+    def last_tick(self) -> float | None:
+        """The tick after the log's last frame, counted; None if no frame came."""
+        if self.next_tick == math.inf:
+            return None
+        self.k += 1
+        return self.next_tick
+
+    def ticks_before(self, t: float) -> list[float]:
+        """The tick times a frame stamped ``t`` runs before it is applied."""
+        self.start(t)
         if not t > self.next_tick:
             return []
         dt, base, next_tick, k = self.dt, self.base, self.next_tick, self.k
@@ -222,9 +233,8 @@ def replay_log(
                     result.bad_lines.append(item)
                 continue
             t, can_id, data = item.t, item.can_id, item.data  # type: ignore[union-attr]
-            if t > clock.next_tick or clock.next_tick == math.inf:
-                for at in clock.ticks_before(t):
-                    run_tick(at)
+            for at in clock.ticks_before(t):
+                run_tick(at)
             if item.extended:  # type: ignore[union-attr]
                 on_frame(can_id, data, t)
             else:
@@ -232,9 +242,8 @@ def replay_log(
             result.frames += 1
             if not n_items & 0x3FFF:
                 bar.update(n_items)
-        if clock.next_tick != math.inf:
-            run_tick(clock.next_tick)
-            clock.k += 1
+        if (last := clock.last_tick()) is not None:
+            run_tick(last)
     finally:
         bar.close()
         if out is not None:
