@@ -209,10 +209,21 @@ def test_same_with_flags_and_thesis_profile(tmp_path: Path) -> None:
     assert replay_log(p, cfg).report == fast_replay_log(p, cfg).report
 
 
-@pytest.mark.parametrize("scenario", ["retarder_abs", "single_wheel"])
-def test_same_on_simulated_scenarios(scenario: str, tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("scenario", "seed", "duration_s"),
+    [
+        ("retarder_abs", 5, 60.0),
+        ("single_wheel", 5, 60.0),
+        # a rejected event after a fit settled in the same block: its estimate frames
+        # once showed the filter as it was before the fit
+        ("road_realistic", 1, 120.0),
+    ],
+)
+def test_same_on_simulated_scenarios(
+    scenario: str, seed: int, duration_s: float, tmp_path: Path
+) -> None:
     log = tmp_path / "sim.log"
-    write_outputs(scenario, 5, log, tmp_path / "truth.json", 60.0)
+    write_outputs(scenario, seed, log, tmp_path / "truth.json", duration_s)
     _check_same(log, tmp_path)
 
 

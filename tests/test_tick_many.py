@@ -3,7 +3,8 @@
 Random drives with braking events and every disturbance the gates know (missing
 and stale inputs, ABS, accelerator, turning, low speed), cut into random blocks,
 for both profiles and variants of the event logic; then both estimators go on
-tick by tick, which checks the state the blocks leave behind.
+tick by tick, which checks the state the blocks leave behind. What each wheel
+publishes after every row (the blocks' :class:`Marks`) is checked too.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from apest.config import PROFILES
-from apest.core.estimator import Estimator
+from apest.core.estimator import Estimator, Marks
 from apest.core.event import EventResult
 from apest.core.params import EstimatorParams, EventParams, WecoParams
 
@@ -96,6 +97,25 @@ def _state(est: Estimator) -> list[object]:
     return out
 
 
+def _published(est: Estimator) -> list[tuple[object, bool]]:
+    return [(w.snapshot(), w.stale) for w in est.wheels]
+
+
+def _published_by_marks(marks: Marks, n_rows: int) -> list[list[tuple[object, bool]]]:
+    """What each wheel publishes after each row of a block, read from the block's marks
+    as the engine reads them (the latest mark at or before the row)."""
+    for m in [*marks.filters, *marks.stale]:
+        rows = [r for r, _ in m]
+        assert rows == sorted(rows)
+    return [
+        [
+            ([v for r, v in f if r <= i][-1], [v for r, v in s if r <= i][-1])
+            for f, s in zip(marks.filters, marks.stale, strict=True)
+        ]
+        for i in range(n_rows)
+    ]
+
+
 def _variant(name: str, rules: tuple[int, ...], side: str, freeze: bool) -> EstimatorParams:
     p = PROFILES[name]
     return dataclasses.replace(
@@ -129,14 +149,20 @@ def test_blocks_equal_ticks(
     n = 2400
     rows = _drive(one, seed, n + 300, disturb)
     expected: list[EventResult] = []
+    published = []
     for i in range(n):
         expected.extend(_tick(one, rows, i))
+        published.append(_published(one))
     got: list[EventResult] = []
+    got_published = []
     t, values, times = rows
     for a, b in zip([0, *sorted(set(cuts))], [*sorted(set(cuts)), n], strict=True):
-        for _, evs in bulk.tick_many(t[a:b], values[a:b], times[a:b]):
+        marks = Marks.of(bulk)
+        for _, evs in bulk.tick_many(t[a:b], values[a:b], times[a:b], marks):
             got.extend(evs)
+        got_published.extend(_published_by_marks(marks, b - a))
     assert got == expected
+    assert got_published == published
     assert _state(bulk) == _state(one)
     for i in range(n, n + 300):  # the state left behind carries on alike
         assert _tick(bulk, rows, i) == _tick(one, rows, i)

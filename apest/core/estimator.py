@@ -45,9 +45,11 @@ _CODE = {r: i for i, r in enumerate(_REASONS) if r is not None}
 class Marks:
     """Where, in a block of :meth:`Estimator.tick_many`, what each wheel publishes changed.
 
-    Per wheel: (row, :meth:`WheelEstimator.snapshot` after it) wherever an event
-    was emitted, and (row, stale after it) wherever staleness may have changed;
-    what the wheel publishes after any row is then the latest of each at or before it.
+    Per wheel, in row order: (row, :meth:`WheelEstimator.snapshot` after it) wherever
+    an emitted event may have changed it (an observation; with the event fit, only a
+    settled fit, :meth:`Estimator._fits_many`), and (row, stale after it) wherever
+    staleness may have changed; what the wheel publishes after any row is then the
+    latest of each at or before it.
     """
 
     filters: list[list[tuple[int, Snapshot]]]
@@ -311,7 +313,7 @@ class Estimator:
                     wheel.go_stale(float(t[a]), out)
                     if out:
                         found.append((a, n, out))
-                        if marks is not None:
+                        if marks is not None and wheel.observes:
                             marks.note(a, [wheel], [n])
                     continue
                 blk = wheel.update_many(

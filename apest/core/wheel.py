@@ -65,7 +65,8 @@ class WheelBlock:
     pending_at: list[int] = field(default_factory=list)
     #: [first, end) samples after which the wheel is inside an event (end = len: still in one)
     spans: list[tuple[int, int]] = field(default_factory=list)
-    #: (sample, :meth:`WheelEstimator.snapshot` after it) where an event was emitted
+    #: (sample, :meth:`WheelEstimator.snapshot` after it) where an emitted event may have
+    #: changed it (:attr:`WheelEstimator.observes`)
     marks: list[tuple[int, Snapshot]] = field(default_factory=list)
 
 
@@ -197,6 +198,13 @@ class WheelEstimator:
         spread, implausible observations in a row)."""
         f = self.filter
         return f.estimate, self.last_observed, f.count, f.spread, self._implausible
+
+    @property
+    def observes(self) -> bool:
+        """Whether an event this wheel emits may change what it publishes (:meth:`snapshot`).
+        Not with an event fit: the wheel's own events are then rejections or wait in
+        :attr:`pending`, and only the fit's result (:meth:`resolve`) moves the filter."""
+        return self.pending is None
 
     @property
     def estimate(self) -> float:
@@ -430,7 +438,8 @@ class WheelEstimator:
                 last_bite = qf + e
             if out:
                 block.events.append((qf + e, out))
-                block.marks.append((qf + e, self.snapshot()))
+                if self.observes:
+                    block.marks.append((qf + e, self.snapshot()))
             if self.pending is not None and len(self.pending) > queued:
                 block.pending_at.append(qf + e)
             block.spans.append((qf + span_from, qf + e))
