@@ -36,6 +36,7 @@ from apest.fastreplay import _Schedule, fast_replay_log, replay_with
 from apest.logformats import iter_log
 from apest.replay import StrictError, TickClock, replay_log
 from apest.sim.command import write_outputs
+from apest.sim.scenarios import builtin_names
 
 REPO = Path(__file__).resolve().parents[1]
 J1939_DBC = REPO / "apest" / "data" / "j1939.dbc"
@@ -209,21 +210,13 @@ def test_same_with_flags_and_thesis_profile(tmp_path: Path) -> None:
     assert replay_log(p, cfg).report == fast_replay_log(p, cfg).report
 
 
-@pytest.mark.parametrize(
-    ("scenario", "seed", "duration_s"),
-    [
-        ("retarder_abs", 5, 60.0),
-        ("single_wheel", 5, 60.0),
-        # a rejected event after a fit settled in the same block: its estimate frames
-        # once showed the filter as it was before the fit
-        ("road_realistic", 1, 120.0),
-    ],
-)
-def test_same_on_simulated_scenarios(
-    scenario: str, seed: int, duration_s: float, tmp_path: Path
-) -> None:
+@pytest.mark.parametrize("scenario", builtin_names())
+def test_same_on_simulated_scenarios(scenario: str, tmp_path: Path) -> None:
+    """Two minutes of every built-in scenario (road_realistic's seed 1 has a rejected
+    event after a fit settled in the same block: its estimate frames once showed
+    the filter as it was before the fit)."""
     log = tmp_path / "sim.log"
-    write_outputs(scenario, seed, log, tmp_path / "truth.json", duration_s)
+    write_outputs(scenario, 1, log, tmp_path / "truth.json", 120.0)
     _check_same(log, tmp_path)
 
 
