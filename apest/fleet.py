@@ -491,9 +491,14 @@ def write_parquet(rows: Sequence[dict[str, Any]], out: str | Path) -> None:
     pq.write_table(pa.Table.from_arrays(arrays, schema=schema), str(out))
 
 
+def is_parquet(out: str | Path) -> bool:
+    """Whether the table goes to ``out`` as Parquet (a ``.parquet`` name), not CSV."""
+    return str(out).endswith(".parquet")
+
+
 def write_table(rows: Sequence[dict[str, Any]], out: str | Path) -> None:
     """CSV, or Parquet for a ``.parquet`` name."""
-    if str(out).endswith(".parquet"):
+    if is_parquet(out):
         write_parquet(rows, out)
     else:
         write_csv(rows, out)
@@ -656,7 +661,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--drift-bar must be > 0")
     if not args.drift_min_days >= 0:
         raise UsageError("--drift-min-days must be >= 0")
-    if args.out.endswith(".parquet"):
+    if is_parquet(args.out):
         try:
             _pyarrow()  # before hours of replay, not after
         except RuntimeError as exc:
