@@ -1,4 +1,4 @@
-"""Shared by the benchmarks: a cached synthetic drive log of a given length."""
+"""Shared by the benchmarks: cached 1-hour logs, the simulator's and a synthetic stress drive."""
 
 from __future__ import annotations
 
@@ -10,9 +10,12 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import synthlog  # noqa: E402
 
+CACHE = ROOT / "out" / "bench"
 
-def drive_log(minutes: float, cache: Path = ROOT / "out" / "bench") -> Path:
-    """A candump -l log of about ``minutes`` of all-wheel braking every ~9 s (cached)."""
+
+def drive_log(minutes: float, cache: Path = CACHE) -> Path:
+    """The stress drive: a candump -l log of about ``minutes`` of all-wheel braking
+    every ~9 s (404 four-wheel events an hour; cached)."""
     cache.mkdir(parents=True, exist_ok=True)
     path = cache / f"drive_{minutes:g}min.log"
     if not path.exists():
@@ -24,5 +27,18 @@ def drive_log(minutes: float, cache: Path = ROOT / "out" / "bench") -> Path:
         d.gain = 0.05
         tmp = path.with_suffix(".tmp")
         synthlog.write(tmp, d)
+        tmp.rename(path)
+    return path
+
+
+def sim_log(scenario: str, minutes: float, seed: int = 1, cache: Path = CACHE) -> Path:
+    """``apest simulate --scenario SCENARIO --seed SEED`` for ``minutes`` (cached)."""
+    from apest.sim.command import write_outputs
+
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"sim_{scenario}_seed{seed}_{minutes:g}min.log"
+    if not path.exists():
+        tmp = path.with_suffix(".tmp")
+        write_outputs(scenario, seed, tmp, path.with_suffix(".truth.json"), minutes * 60.0)
         tmp.rename(path)
     return path

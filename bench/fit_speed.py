@@ -1,6 +1,6 @@
 """The default profile's event fit alone: milliseconds per fit, and what is fixed cost.
 
-Replays the benchmark drive of ``replay_speed.py`` (all four wheels brake every
+Replays the stress drive of ``replay_speed.py`` (all four wheels brake every
 ~9 s) once with the default profile, recording the input of every event fit
 (``apest.core.onset_fit.fit_steps``), then times ``fit_event`` on each recorded
 input, best of ``--repeat`` runs per fit. Prints, by the number of braked wheels,
@@ -67,7 +67,7 @@ def main() -> None:
     ]
     full, base = best_times(calls, args.repeat), best_times(fixed, args.repeat)
     braked = [int(a[3].sum()) for a, _ in calls]
-    print(f"{len(calls)} event fits in {args.minutes:g} minutes of the benchmark drive")
+    print(f"{len(calls)} event fits in {args.minutes:g} minutes of the stress drive")
     print("| braked wheels | fits | median ms | p90 ms | fixed part (sweeps = 0), median ms |")
     print("|---|---|---|---|---|")
     for nb in sorted(set(braked)):

@@ -1,17 +1,29 @@
-"""Replay speed on a 1-hour log (1.44 M frames): streaming, fast path, and a plain python-can loop.
+"""Replay speed on 1-hour logs (1.44 M frames): streaming, fast path, and a plain python-can loop.
 
-Prints frames/s, in the same run and on the same file, for:
+For each log, prints frames/s, in the same run and on the same file, for:
 - the file's raw read speed (bytes read in 4 MiB blocks; lines iterated): the upper limits;
 - a plain loop: ``can.LogReader`` + ``cantools`` ``decode_message`` per frame
   (parse and decode only, no estimation): the baseline of the ratios;
 - ``apest replay`` end to end, streaming (``replay_log``);
 - the fast path end to end (``fast_replay_log``: parse, decode, estimate, report),
   with the seconds per stage (parse, decode + schedule + forward fill, ticks)
-  and what the issue's 10x target would leave for the tick loop.
+  and what the issue's 10x target would leave for the tick loop;
+then one summary table of the ratios. The plain loop and the fast path are timed
+best of ``--repeat`` runs (3), the streaming replay once.
 
-    .venv/bin/python bench/replay_speed.py [--minutes 60] [--profiles default,thesis] [--profile]
+The logs (``--logs``, comma-separated):
+- a simulator scenario by name, ``NAME`` or ``NAME:SEED`` (``apest simulate``, seed 1
+  by default): ``all_wheels_flat`` brakes all four wheels at every event, the
+  densest load on the default profile's event fit among the simulator's scenarios;
+  ``road_realistic`` is its least idealised drive;
+- ``stress``: a synthetic drive braking all four wheels every 9 s (404 four-wheel
+  events an hour, about three times ``all_wheels_flat``): the worst case;
+- the path of one of your own candump -l files.
 
-``--profile`` adds the fast path's cProfile top functions (the core's share).
+    .venv/bin/python bench/replay_speed.py [--minutes 60] [--profiles default,thesis]
+        [--logs all_wheels_flat,road_realistic,stress] [--repeat 3] [--cache out/bench] [--profile]
+
+``--profile`` adds the fast path's cProfile top functions (the core's share) for each log.
 """
 
 from __future__ import annotations
@@ -23,29 +35,55 @@ import json
 import pstats
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
 import can
 import cantools
-from _drive import ROOT, drive_log
+from _drive import CACHE, ROOT, drive_log, sim_log
 
 from apest.config import load_config
 from apest.fastreplay import fast_replay_log
 from apest.replay import replay_log
+from apest.sim.scenarios import builtin_names
 
 
-def timed(fn: Callable[[], int]) -> tuple[int, float]:
-    t0 = time.perf_counter()
-    n = fn()
-    return n, time.perf_counter() - t0
+def timed(fn: Callable[[], int], repeat: int = 1) -> tuple[int, float]:
+    """``fn()``'s result and its fastest time of ``repeat`` runs (s)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        n = fn()
+        best = min(best, time.perf_counter() - t0)
+    return n, best
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--minutes", type=float, default=60.0)
-    ap.add_argument("--profile", action="store_true", help="cProfile the fast path too")
-    ap.add_argument("--profiles", default="default,thesis", help="estimator profiles to time")
-    args = ap.parse_args()
-    path = drive_log(args.minutes)
+@dataclass
+class Summary:
+    """One log's ratios against the plain loop, per profile."""
+
+    name: str
+    wheel_events: int
+    plain_fps: float
+    fast: dict[str, float]  # profile -> ratio
+    streaming: dict[str, float]
+
+
+def resolve_log(name: str, minutes: float, cache: Path) -> Path:
+    """A ``--logs`` entry: a simulator scenario, ``stress``, or a file path."""
+    if name == "stress":
+        return drive_log(minutes, cache)
+    scenario, _, seed = name.partition(":")
+    if scenario in builtin_names() and (not seed or seed.isdigit()):
+        return sim_log(scenario, minutes, int(seed or 1), cache)
+    path = Path(name)
+    if not path.is_file():
+        raise SystemExit(f"--logs: {name!r} is neither stress, a scenario nor a file")
+    return path
+
+
+def bench_log(name: str, path: Path, profiles: list[str], repeat: int, profile: bool) -> Summary:
+    """Every row for one log; returns its ratios."""
     db = cantools.database.load_file(str(ROOT / "dbc" / "apest.dbc"))
     with open(path, "rb") as fh:
         n_frames = sum(1 for _ in fh)
@@ -71,36 +109,48 @@ def main() -> None:
             n += 1
         return n
 
-    print(f"{path.name}: {size / 1e6:.0f} MB, {n_frames:,} lines")
+    print(f"\n## {name}: {path.name}, {size / 1e6:.0f} MB, {n_frames:,} lines\n")
     print("| path | frames | seconds | frames/s | vs plain |")
     print("|---|---|---|---|---|")
     base = 0.0
 
-    def row(name: str, n: int, s: float) -> None:
-        ratio = f"{n / s / base:.1f}x" if base else "-"
-        print(f"| {name} | {n:,} | {s:.2f} | {n / s:,.0f} | {ratio} |")
+    def row(label: str, n: int, s: float) -> float:
+        ratio = n / s / base if base else 0.0
+        shown = f"{ratio:.1f}x" if base else "-"
+        print(f"| {label} | {n:,} | {s:.2f} | {n / s:,.0f} | {shown} |")
+        return ratio
 
-    for name, fn in (
+    for label, fn in (
         ("raw read, 4 MiB blocks (limit)", raw_bytes),
         ("raw read, line by line", raw_lines),
         ("plain LogReader + decode_message", plain),
     ):
-        n, s = timed(fn)
+        n, s = timed(fn, repeat if fn is plain else 1)
         if fn is plain:
             base = n / s
-        row(name, n, s)
+        row(label, n, s)
+    summary = Summary(name, 0, base, {}, {})
     breakdown: list[tuple[str, dict[str, float], int, bool]] = []
-    for prof_name in args.profiles.split(","):
+    for prof_name in profiles:
         config = load_config(profile=prof_name)
         streaming = replay_log(path, config)
-        row(f"apest replay, streaming, {prof_name} profile", streaming.frames, streaming.elapsed_s)
+        summary.streaming[prof_name] = row(
+            f"apest replay, streaming, {prof_name} profile", streaming.frames, streaming.elapsed_s
+        )
         stages: dict[str, float] = {}
-        t0 = time.perf_counter()
-        fast = fast_replay_log(path, config, timings=stages)
-        row(f"apest fast path, {prof_name} profile", fast.frames, time.perf_counter() - t0)
+        best = float("inf")
+        for _ in range(repeat):  # the stages of the fastest run
+            run: dict[str, float] = {}
+            t0 = time.perf_counter()
+            fast = fast_replay_log(path, config, timings=run)
+            took = time.perf_counter() - t0
+            if took < best:
+                best, stages = took, run
+        summary.fast[prof_name] = row(f"apest fast path, {prof_name} profile", fast.frames, best)
+        summary.wheel_events = max(summary.wheel_events, len(fast.events))
         same = json.dumps(streaming.report) == json.dumps(fast.report)
         breakdown.append((prof_name, stages, fast.ticks, same))
-    print("\nfast path, where the time goes (end to end = these stages + the report):")
+    print("\nfast path, where the time goes (end to end = these stages + the report):\n")
     print("| profile | parse | decode + schedule + fill | ticks (core) | per tick | same report |")
     print("|---|---|---|---|---|---|")
     for prof_name, st, ticks, same in breakdown:
@@ -114,9 +164,9 @@ def main() -> None:
     print(
         f"\n10x the plain loop = {10 * base:,.0f} frames/s = {budget:.2f} s for this log "
         f"({budget / breakdown[0][2] * 1e6:.1f} us per tick for everything); "
-        f"parse + decode + fill alone take {bulk:.2f} s"
+        f"parse + decode + fill alone take {bulk:.2f} s; {summary.wheel_events} wheel-events"
     )
-    if args.profile:
+    if profile:
         prof = cProfile.Profile()
         prof.enable()
         fast_replay_log(path, load_config())
@@ -124,6 +174,44 @@ def main() -> None:
         out = io.StringIO()
         pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(15)
         print(out.getvalue())
+    return summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--profile", action="store_true", help="cProfile the fast path too")
+    ap.add_argument("--profiles", default="default,thesis", help="estimator profiles to time")
+    ap.add_argument(
+        "--cache", type=Path, default=CACHE, help="where the generated logs are kept (out/bench)"
+    )
+    ap.add_argument(
+        "--repeat", type=int, default=3, help="best of this many runs (plain loop, fast path)"
+    )
+    ap.add_argument(
+        "--logs",
+        default="all_wheels_flat,road_realistic,stress",
+        help="simulator scenarios, 'stress' (all four wheels every 9 s) or candump -l files",
+    )
+    args = ap.parse_args()
+    profiles = args.profiles.split(",")
+    names = args.logs.split(",")
+    paths = [resolve_log(name, args.minutes, args.cache) for name in names]  # made before timing
+    results = [
+        bench_log(n, p, profiles, args.repeat, args.profile)
+        for n, p in zip(names, paths, strict=True)
+    ]
+    print("\n## Summary: end to end against the plain loop (target 10x)\n")
+    cols = [f"fast, {p}" for p in profiles] + [f"streaming, {p}" for p in profiles]
+    print("| log | wheel-events | plain frames/s | " + " | ".join(cols) + " |")
+    print("|---|---|---|" + "---|" * len(cols))
+    for r in results:
+        ratios = [r.fast[p] for p in profiles] + [r.streaming[p] for p in profiles]
+        print(
+            f"| {r.name} | {r.wheel_events} | {r.plain_fps:,.0f} | "
+            + " | ".join(f"{x:.1f}x" for x in ratios)
+            + " |"
+        )
 
 
 if __name__ == "__main__":
