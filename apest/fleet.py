@@ -12,8 +12,9 @@ standard error, and a wheel is flagged when the drift is both material
 observations on five days or more spanning ``--drift-min-days``. docs/fleet.md
 describes the columns.
 
-The vehicle of a log is its parent directory's name, or what a mapping CSV
-(``path,vehicle``; a path may be a directory) says. A vehicle's logs are replayed
+The vehicle of a log is its parent directory's name (a symbolic link's own, not
+its target's), or what a mapping CSV (``path,vehicle``; a path may be a
+directory) says. A vehicle's logs are replayed
 in time order (of their first frame), each through a fresh engine that resumes
 the learned state the previous log left (``Estimator.state_dict`` / ``restore``),
 as the daemon resumes its saved state after a restart; so every log keeps its
@@ -37,6 +38,7 @@ import csv
 import importlib
 import math
 import multiprocessing
+import os
 import statistics
 import sys
 from collections.abc import Iterable, Iterator, Sequence
@@ -234,13 +236,23 @@ def load_mapping(path: str | Path) -> dict[Path, str]:
 
 
 def vehicle_of(path: Path, mapping: dict[Path, str] | None = None) -> str:
-    """The mapping's vehicle for the file or its nearest mapped directory, else its parent dir."""
-    r = path.resolve()
+    """The mapping's vehicle for the file or its nearest mapped directory, else the
+    name of the directory it is in.
+
+    A symbolic link counts where it is, not where it points: a directory of links
+    per vehicle into one archive names each vehicle by its own directory. The
+    mapping is looked up along the link's directories first, then along the
+    target's.
+    """
+    here = Path(os.path.abspath(path))  # lexically: ``..`` folded, links kept
     if mapping:
-        for q in (r, *r.parents):
+        for q in (here, *here.parents):
+            if (v := mapping.get(q.resolve())) is not None:
+                return v
+        for q in path.resolve().parents:
             if q in mapping:
                 return mapping[q]
-    return r.parent.name or "-"
+    return here.parent.name or "-"
 
 
 def group_by_vehicle(

@@ -151,6 +151,29 @@ def test_mapping_file_names_the_vehicles(fleet_dir: Path, tmp_path: Path) -> Non
     assert logs == {"SE-123": 2, "SE-456": 1, "truckB": 1}
 
 
+def test_a_vehicle_directory_of_links_names_its_own_vehicle(
+    fleet_dir: Path, result: FleetResult, tmp_path: Path
+) -> None:
+    """Per-vehicle directories of symbolic links into one archive: each link counts
+    where it is (the vehicle's directory), not where it points (the archive's)."""
+    archive = tmp_path / "archive"
+    archive.mkdir()
+    for truck in BRAKES:
+        for log in sorted((fleet_dir / truck).glob("*.log")):
+            (archive / f"{truck}_{log.name}").write_bytes(log.read_bytes())
+            link = tmp_path / "vehicles" / f"{truck}_linked" / log.name
+            link.parent.mkdir(parents=True, exist_ok=True)
+            link.symlink_to(archive / f"{truck}_{log.name}")
+    linked = run_fleet([tmp_path / "vehicles"])
+    strip = {f"{t}_linked": t for t in BRAKES}
+    assert [{**r, "vehicle": strip[str(r["vehicle"])]} for r in linked.rows] == result.rows
+    # a mapping names the links' directory, or else the archive the targets are in
+    m = tmp_path / "vehicles.csv"
+    m.write_text("vehicles/truckA_linked,SE-123\narchive,ARCHIVE\n", encoding="utf-8")
+    mapped = run_fleet([tmp_path / "vehicles"], mapping=m)
+    assert sorted({str(r["vehicle"]) for r in mapped.rows}) == ["ARCHIVE", "SE-123"]
+
+
 def test_jobs_and_dask_give_the_same_table(fleet_dir: Path, result: FleetResult) -> None:
     assert run_fleet([fleet_dir], jobs=2).rows == result.rows
     pytest.importorskip("dask.distributed")
