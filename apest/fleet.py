@@ -196,14 +196,20 @@ def _is_log_name(p: Path) -> bool:
     return name.endswith(LOG_SUFFIXES)
 
 
-def discover(inputs: Iterable[str | Path]) -> tuple[list[Path], list[tuple[str, str]]]:
-    """The log files named or found (recursively) in directories; and inputs that are neither."""
+def discover(
+    inputs: Iterable[str | Path], exclude: Iterable[str | Path] = ()
+) -> tuple[list[Path], list[tuple[str, str]]]:
+    """The log files named or found (recursively) in directories; and inputs that are
+    neither. A directory's files in ``exclude`` (the table being written: ``.csv`` is
+    a log format too) are not logs."""
     found: list[Path] = []
     problems: list[tuple[str, str]] = []
+    skip = {Path(e).resolve() for e in exclude}
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            found.extend(sorted(q for q in p.rglob("*") if q.is_file() and _is_log_name(q)))
+            logs = (q for q in p.rglob("*") if q.is_file() and _is_log_name(q))
+            found.extend(sorted(q for q in logs if q.resolve() not in skip))
         elif p.exists():
             found.append(p)
         else:
@@ -570,12 +576,14 @@ def run_fleet(
     dask: str | None = None,
     dask_processes: bool = True,
     progress: bool = False,
+    exclude: Sequence[str | Path] = (),
 ) -> FleetResult:
-    """Find the logs, replay every vehicle, and build the table (see the module doc)."""
+    """Find the logs, replay every vehicle, and build the table (see the module doc).
+    ``exclude``: files that a directory holds but are not logs (:func:`discover`)."""
     from apest.config import load_config
 
     config = load_config(config_path, profile=profile)  # fails early on a bad config
-    paths, problems = discover(inputs)
+    paths, problems = discover(inputs, exclude)
     groups = group_by_vehicle(paths, load_mapping(mapping) if mapping else None)
     # absolute paths: workers (other processes, other machines) need not share our cwd
     cfg = str(Path(config_path).resolve()) if config_path else None
@@ -690,6 +698,7 @@ def run(args: argparse.Namespace) -> int:
             drift_min_days=args.drift_min_days,
             dask=args.dask,
             progress=not args.quiet,
+            exclude=[args.out],  # a table from an earlier run, kept among the logs
         )
     except ConfigError as exc:
         raise UsageError(str(exc)) from None

@@ -140,6 +140,25 @@ def test_bad_files_are_reported_and_skipped(
     assert [r["estimate_bar"] for r in rows] == [str(r["estimate_bar"]) for r in result.rows]
 
 
+def test_the_table_of_an_earlier_run_among_the_logs_is_not_a_log(
+    fleet_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``.csv`` is a log format too: the table written into the logs' directory is
+    not read back as a log on the next run (one named explicitly still is)."""
+    logs = tmp_path / "logs"
+    (logs / "truckA").mkdir(parents=True)
+    for log in (fleet_dir / "truckA").glob("*.log"):
+        (logs / "truckA" / log.name).write_bytes(log.read_bytes())
+    out = logs / "truckA" / "fleet.csv"
+    for _ in range(2):
+        assert main(["fleet", str(logs), "--out", str(out), "--quiet"]) == 0
+        assert capsys.readouterr().err == ""
+    with open(out, newline="", encoding="utf-8") as fh:
+        assert {r["logs"] for r in csv.DictReader(fh)} == {"2"}
+    assert main(["fleet", str(logs), str(out), "--out", str(tmp_path / "t.csv"), "-q"]) == 0
+    assert "skipped" in capsys.readouterr().err
+
+
 def test_mapping_file_names_the_vehicles(fleet_dir: Path, tmp_path: Path) -> None:
     m = tmp_path / "vehicles.csv"
     late_b = fleet_dir / "truckB" / "a_late.log"
