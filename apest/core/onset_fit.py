@@ -318,10 +318,8 @@ class _Design:
         rise = np.flatnonzero(np.max(p_hat, axis=0) > 0.0)
         b0 = min(int(rise[0]) // m, nb) if rise.size else 0
         self.on = on = nb - b0
-        # the braked wheels' pressures from there (samples x wheels), then -1s (columns)
-        self.p_all = np.empty((on * m, len(braked) + 1))
-        self.p_all[:, :-1] = p_hat[:, b0 * m : nb * m].T
-        self.p_all[:, -1] = -1.0
+        # the braked wheels' pressures from there
+        self.p_t = np.ascontiguousarray(p_hat[:, b0 * m : nb * m])  # wheels x samples
         # per block, three weightings of its m samples: the mean times vbar (hb), the
         # integral's block mean (sample r is in m - r of the block's m partial sums) and
         # the integral's sum (dt), the brake's -wb in both
@@ -371,12 +369,9 @@ class _Design:
         work = _scratch(n_h + n_f)  # the hinges, then the triples; all written before read
         h = work[: on * m * x].reshape(on * m, x)
         spare = work[:n_h].reshape(-1, x)  # once the hinges are summed
-        # p - theta for every (sample; wheel, theta) as one product: [p, -1] times
-        # [1 (its wheel), theta] (exact: every other term is a zero)
-        ones_th = np.zeros((self.p_all.shape[1], nw, c))
-        ones_th[wheels, range(nw)] = 1.0
-        ones_th[-1] = th
-        np.dot(self.p_all, ones_th.reshape(-1, x), out=h)
+        # p - theta for every (sample; wheel, theta)
+        p = self.p_t[wheels[0] : wheels[0] + 1] if nw == 1 else self.p_t[wheels]
+        np.subtract(p.T[:, :, None], th.reshape(nw, c), out=h.reshape(-1, nw, c))
         np.maximum(h, 0.0, out=h)
         f = work[n_h : n_h + n_f].reshape(lt, 3, x)
         np.matmul(self.weights, h.reshape(on, m, x), out=f[:on])  # hb, ub's own part, dt sums
