@@ -1,7 +1,8 @@
 """Bulk candump ``-l`` parsing with numpy: frames as arrays, chunk by chunk.
 
-:func:`iter_chunks` reads a plain (uncompressed) candump ``-l`` file in chunks of
-about ``chunk_bytes`` and gives, per chunk, the frames as arrays (time, id,
+:func:`iter_chunks` reads a candump ``-l`` file (plain, or gzip, bzip2 or xz
+compressed: :func:`apest.logformats.textio.open_binary`) in chunks of about
+``chunk_bytes`` of its text and gives, per chunk, the frames as arrays (time, id,
 extended, data length, data bytes as one little-endian ``uint64``) and the bad
 lines, exactly as :func:`apest.logformats.iter_log` would have yielded them, in
 constant memory whatever the file's size.
@@ -32,16 +33,18 @@ one integer ``N < 2**53`` is the correctly rounded double, the very value
 from __future__ import annotations
 
 import functools
+import io
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from apest.canlog import Frame, LogLineError, parse_line
 from apest.logformats.records import BadLine, bad
-from apest.logformats.textio import LINE_LIMIT
+from apest.logformats.textio import LINE_LIMIT, open_binary
 
 #: bytes read per chunk (about 20 k lines of a 51-byte layout; the words of a
 #: chunk stay in the CPU cache)
@@ -647,7 +650,12 @@ def _parse(buf: _Buffer, start: int, end: int, first_lineno: int) -> tuple[Chunk
 
 
 def iter_chunks(path: Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[Chunk]:
-    """The frames and bad lines of a plain candump ``-l`` file, chunk by chunk.
+    """The frames and bad lines of a candump ``-l`` file, chunk by chunk.
+
+    A compressed file is decompressed on the fly. Its stream must be whole: where
+    it is damaged, the decompressor's error is raised (the streaming reader
+    instead ends the file with a bad line; :func:`apest.fastreplay.chunks_of`
+    checks the stream first and sends a damaged one there).
 
     Lines end at ``\\n``, ``\\r\\n`` or ``\\r`` and blank lines are skipped, as
     :func:`apest.logformats.textio.iter_lines` does; a line of
@@ -665,13 +673,14 @@ def iter_chunks(path: Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[Chunk]:
     n_pending = 0  # buf[:n_pending]: the start of a line (\r already translated)
     held_cr = False  # the last read ended in \r: it may be half of a \r\n
     skipping: bytes | None = None  # head of an over-long line whose end is not read yet
-    with open(path, "rb") as fh:
+    with open_binary(path) as fh:
+        readinto = cast(io.BufferedIOBase, fh).readinto  # every open_binary file has it
         while True:
             pos = n_pending
             if held_cr:
                 buf[pos] = 0x0D
                 pos += 1
-            got = fh.readinto(view[pos : pos + chunk_bytes])
+            got = readinto(view[pos : pos + chunk_bytes])
             eof = not got
             end = pos + got
             held_cr = not eof and buf[end - 1] == 0x0D

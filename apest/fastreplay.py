@@ -51,7 +51,7 @@ from apest.engine import Engine
 from apest.fastdecode import decode_array, supported
 from apest.fastlog import CHUNK_BYTES, Chunk, iter_chunks
 from apest.logformats import BadLine, detect_format, iter_log
-from apest.logformats.textio import compression
+from apest.logformats.textio import decompressed_size
 from apest.progress import Progress
 from apest.replay import (
     MAX_BAD_LINES_KEPT,
@@ -306,11 +306,22 @@ def _batched(path: Path, fmt: str, size: int) -> Iterator[Chunk]:
         )
 
 
-def chunks_of(path: Path, fmt: str = "auto", chunk_bytes: int = CHUNK_BYTES) -> Iterator[Chunk]:
-    """The log as chunks: parsed in bulk if plain candump ``-l``, else by the streaming reader."""
-    if fmt in ("auto", "candump") and not compression(path) and detect_format(path) == "candump":
-        return iter_chunks(path, chunk_bytes)
-    return _batched(path, fmt, max(1, chunk_bytes // 45))
+def chunks_of(
+    path: Path, fmt: str = "auto", chunk_bytes: int = CHUNK_BYTES
+) -> tuple[Iterator[Chunk], int]:
+    """The log as chunks, and the bytes they come from (a progress bar's total).
+
+    Parsed in bulk if candump ``-l``, plain or compressed. A compressed file is
+    first read through once (:func:`~apest.logformats.textio.decompressed_size`;
+    gzip at about 300 MB/s), since a damaged stream must end where and as the
+    streaming reader ends it; such a file, and every other format, comes through
+    the streaming reader.
+    """
+    if fmt in ("auto", "candump") and detect_format(path) == "candump":
+        size = decompressed_size(path)
+        if size is not None:
+            return iter_chunks(path, chunk_bytes), size
+    return _batched(path, fmt, max(1, chunk_bytes // 45)), path.stat().st_size
 
 
 def engine_supported(engine: Engine) -> bool:
@@ -351,10 +362,10 @@ def replay_with(
     sched = _Schedule(dt, math.ceil(config.estimator.stale_after_s / dt) + 1)
     filler = _Filler(engine)
     result = ReplayResult(report={})
-    source = chunks_of(path, fmt, chunk_bytes)
+    source, size = chunks_of(path, fmt, chunk_bytes)
     out: TextIO | None = open(out_log, "w", encoding="ascii") if out_log else None  # noqa: SIM115
     channel = config.can.channel
-    bar = Progress(path.stat().st_size, enabled=None if progress else False)
+    bar = Progress(size, enabled=None if progress else False)
     t0 = time.perf_counter()
     store_values, store_times = engine.store.values, engine.store.times
     set_counters = filler.set_counters

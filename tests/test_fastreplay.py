@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import gzip
+import importlib
 import itertools
 import json
 import math
@@ -32,7 +34,7 @@ from apest.config import BUILTIN_DBC, DATA_DIR, load_config, parse_config
 from apest.engine import Engine
 from apest.fastdecode import decode_array
 from apest.fastlog import iter_chunks
-from apest.fastreplay import _Schedule, fast_replay_log, replay_with
+from apest.fastreplay import _Schedule, chunks_of, fast_replay_log, replay_with
 from apest.logformats import iter_log
 from apest.replay import StrictError, TickClock, replay_log
 from apest.sim.command import write_outputs
@@ -266,12 +268,38 @@ def test_bulk_parser_yields_what_the_reader_yields(drive: Path, tmp_path: Path) 
     assert lens == [len(f.data) for f in frames]  # type: ignore[union-attr]
 
 
-def test_other_formats_fall_back_to_streaming(drive: Path, tmp_path: Path) -> None:
-    import gzip
+def _bulk(path: Path) -> bool:
+    """Whether chunks_of parses the log in bulk (else: the streaming reader, batched)."""
+    source, _ = chunks_of(path)
+    return bool(getattr(source, "gi_code").co_name == "iter_chunks")  # noqa: B009
 
-    gz = tmp_path / "drive.log.gz"
-    gz.write_bytes(gzip.compress(drive.read_bytes()[:200_000]))
-    _check_same(gz, tmp_path)
+
+@pytest.mark.parametrize("module", ["gzip", "bz2", "lzma"])
+def test_compressed_candump_is_parsed_in_bulk(drive: Path, tmp_path: Path, module: str) -> None:
+    """Fleets keep their logs compressed: gzip, bzip2 and xz candump logs go through
+    the bulk parser too, with the streaming replay's result."""
+    text = _hostile(_lines(drive), 5)
+    p = tmp_path / f"hostile.log.{module}"
+    p.write_bytes(importlib.import_module(module).compress(text))
+    assert _bulk(p)
+    assert chunks_of(p)[1] == len(text)  # the progress bar counts the text's bytes
+    report = _check_same(p, tmp_path)
+    assert report["bad_lines"] > 20
+
+
+@pytest.mark.parametrize("cut", [0.5, 0.999])
+def test_a_damaged_compressed_log_ends_as_the_streaming_reader_ends_it(
+    drive: Path, tmp_path: Path, cut: float
+) -> None:
+    """A truncated gzip stream is found before parsing and read by the streaming
+    reader, which ends the file with one bad line saying so."""
+    whole = gzip.compress(drive.read_bytes())
+    p = tmp_path / "cut.log.gz"
+    p.write_bytes(whole[: int(len(whole) * cut)])
+    assert not _bulk(p)
+    _check_same(p, tmp_path)
+    bad = fast_replay_log(p, load_config()).bad_lines
+    assert [b.reason for b in bad][-1].startswith("damaged or truncated compressed file")
 
 
 def _peak(path: Path) -> int:

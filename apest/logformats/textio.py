@@ -68,6 +68,22 @@ def open_binary(path: Path) -> BinaryIO:
     return open(path, "rb")
 
 
+def decompressed_size(path: Path, block: int = 1 << 20) -> int | None:
+    """The bytes a compressed file decompresses to, read through in ``block``-sized
+    pieces (constant memory); None if the stream is damaged or truncated. A plain
+    file: its size."""
+    if not compression(path):
+        return path.stat().st_size
+    total = 0
+    try:
+        with open_binary(path) as fh:
+            while piece := fh.read(block):
+                total += len(piece)
+    except STREAM_ERRORS:
+        return None
+    return total
+
+
 def head_bytes(path: Path, size: int = 65536) -> bytes:
     """Up to ``size`` leading bytes after decompression (a damaged stream gives what it can)."""
     with open_binary(path) as fh:
