@@ -119,6 +119,7 @@ class FleetResult:
     threshold_bar: float
     drift_bar: float = DRIFT_BAR
     drift_min_days: float = DRIFT_MIN_DAYS
+    logs_found: int = 0
 
 
 @dataclass
@@ -609,7 +610,9 @@ def run_fleet(
         drift_bar=drift_bar,
         drift_min_days=drift_min_days,
     )
-    return FleetResult(rows, problems, nominal, threshold_bar, drift_bar, drift_min_days)
+    return FleetResult(
+        rows, problems, nominal, threshold_bar, drift_bar, drift_min_days, len(paths)
+    )
 
 
 # -- command line ----------------------------------------------------------------------------
@@ -706,7 +709,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     for path, why in result.problems:
         print(f"apest fleet: skipped {path}: {why}", file=sys.stderr)
-    if not result.rows:
+    if not result.logs_found:
+        kinds = ", ".join(f"*{x}" for x in LOG_SUFFIXES)
+        print(
+            f"apest fleet: no log files found in {' '.join(args.inputs)} "
+            f"(looked for {kinds}, also compressed)",
+            file=sys.stderr,
+        )
+    elif not result.rows:
         print("apest fleet: no vehicle could be replayed", file=sys.stderr)
     write_table(result.rows, args.out)
     if args.plot:

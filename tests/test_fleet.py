@@ -159,6 +159,26 @@ def test_the_table_of_an_earlier_run_among_the_logs_is_not_a_log(
     assert "skipped" in capsys.readouterr().err
 
 
+def test_nothing_to_replay_says_why_and_exits_1(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    empty = tmp_path / "empty"
+    (empty / "notes").mkdir(parents=True)
+    (empty / "notes" / "readme.md").write_text("no logs here\n", encoding="utf-8")
+    assert main(["fleet", str(empty), "--out", str(tmp_path / "a.csv"), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert f"no log files found in {empty} (looked for *.log, *.asc" in err, err
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "noise.log").write_bytes(b"\x00\x01 not a log\n")
+    assert main(["fleet", str(junk), "--out", str(tmp_path / "b.csv"), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "skipped" in err and "no vehicle could be replayed" in err, err
+    assert "no log files found" not in err
+    with open(tmp_path / "b.csv", newline="", encoding="utf-8") as fh:
+        assert next(csv.reader(fh)) == list(COLUMNS)  # the table, empty but for its header
+
+
 def test_mapping_file_names_the_vehicles(fleet_dir: Path, tmp_path: Path) -> None:
     m = tmp_path / "vehicles.csv"
     late_b = fleet_dir / "truckB" / "a_late.log"
