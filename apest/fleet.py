@@ -672,6 +672,11 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+def _count(n: int, noun: str) -> str:
+    """``1 vehicle``, ``2 vehicles``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def run(args: argparse.Namespace) -> int:
     from apest.cli import UsageError
     from apest.config import ConfigError
@@ -727,8 +732,8 @@ def run(args: argparse.Namespace) -> int:
         vehicles = len({r["vehicle"] for r in result.rows})
         n_flag = sum(1 for r in result.rows if flagged(r))
         print(
-            f"{vehicles} vehicles, {len(result.rows)} wheels, {n_flag} flagged "
-            f"(> {result.threshold_bar} bar off, or > {result.drift_bar} bar per 30 days); "
-            f"{len(result.problems)} files skipped -> {args.out}"
+            f"{_count(vehicles, 'vehicle')}, {_count(len(result.rows), 'wheel')}, "
+            f"{n_flag} flagged (> {result.threshold_bar} bar off, or > {result.drift_bar} "
+            f"bar per 30 days); {_count(len(result.problems), 'file')} skipped -> {args.out}"
         )
     return 0 if result.rows else 1
