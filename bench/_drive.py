@@ -42,3 +42,19 @@ def sim_log(scenario: str, minutes: float, seed: int = 1, cache: Path = CACHE) -
         write_outputs(scenario, seed, tmp, path.with_suffix(".truth.json"), minutes * 60.0)
         tmp.rename(path)
     return path
+
+
+def resolve_log(name: str, minutes: float, cache: Path = CACHE) -> Path:
+    """A ``--logs`` entry: ``stress``, a simulator scenario (``NAME`` or
+    ``NAME:SEED``), or the path of a log file."""
+    from apest.sim.scenarios import builtin_names
+
+    if name == "stress":
+        return drive_log(minutes, cache)
+    scenario, _, seed = name.partition(":")
+    if scenario in builtin_names() and (not seed or seed.isdigit()):
+        return sim_log(scenario, minutes, int(seed or 1), cache)
+    path = Path(name)
+    if not path.is_file():
+        raise SystemExit(f"--logs: {name!r} is neither stress, a scenario nor a file")
+    return path

@@ -1,14 +1,16 @@
 """The default profile's event fit alone: milliseconds per fit, and what is fixed cost.
 
-Replays the stress drive of ``replay_speed.py`` (all four wheels brake every
-~9 s) once with the default profile, recording the input of every event fit
+Replays each log of ``--logs`` (as in ``replay_speed.py``: by default the stress
+drive, all four wheels braking every ~9 s, and the simulator's ``road_realistic``,
+whose events brake one, two or four wheels) once with the default profile,
+recording the input of every event fit
 (``apest.core.onset_fit.fit_steps``), then times ``fit_event`` on each recorded
 input, best of ``--repeat`` runs per fit. Prints, by the number of braked wheels,
 the fits' count, median and 90th percentile, the seconds all fits of the hour take,
 and the same with ``sweeps = 0`` (no coordinate descent: the fit's fixed cost of
 dequantising, building the design, the coarse grid and the final scoring).
 
-    .venv/bin/python bench/fit_speed.py [--minutes 60] [--repeat 3]
+    .venv/bin/python bench/fit_speed.py [--minutes 60] [--repeat 3] [--logs stress,road_realistic]
 """
 
 from __future__ import annotations
@@ -17,9 +19,10 @@ import argparse
 import dataclasses
 import statistics
 import time
+from pathlib import Path
 from typing import Any
 
-from _drive import drive_log
+from _drive import resolve_log
 
 import apest.core.estimator as estimator_module
 from apest.config import load_config
@@ -27,8 +30,8 @@ from apest.core.onset_fit import fit_event
 from apest.fastreplay import fast_replay_log
 
 
-def record_fits(minutes: float) -> list[tuple[tuple[Any, ...], dict[str, Any]]]:
-    """The arguments of every fit of the default profile's replay of the drive."""
+def record_fits(log: Path) -> list[tuple[tuple[Any, ...], dict[str, Any]]]:
+    """The arguments of every fit of the default profile's replay of the log."""
     calls: list[tuple[tuple[Any, ...], dict[str, Any]]] = []
     original = estimator_module.fit_steps
 
@@ -38,7 +41,7 @@ def record_fits(minutes: float) -> list[tuple[tuple[Any, ...], dict[str, Any]]]:
 
     estimator_module.fit_steps = recording  # type: ignore[assignment]
     try:
-        fast_replay_log(drive_log(minutes), load_config())
+        fast_replay_log(log, load_config())
     finally:
         estimator_module.fit_steps = original
     return calls
@@ -59,15 +62,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--logs", default="stress,road_realistic", help="as in replay_speed.py")
     args = ap.parse_args()
-    calls = record_fits(args.minutes)
+    for name in args.logs.split(","):
+        time_fits(name, resolve_log(name, args.minutes), args.minutes, args.repeat)
+
+
+def time_fits(name: str, log: Path, minutes: float, repeat: int) -> None:
+    """Record the log's fits, time each, print the table."""
+    calls = record_fits(log)
     fixed = [
         (tuple(dataclasses.replace(a[5], sweeps=0) if i == 5 else v for i, v in enumerate(a)), k)
         for a, k in calls
     ]
-    full, base = best_times(calls, args.repeat), best_times(fixed, args.repeat)
+    full, base = best_times(calls, repeat), best_times(fixed, repeat)
     braked = [int(a[3].sum()) for a, _ in calls]
-    print(f"{len(calls)} event fits in {args.minutes:g} minutes of the stress drive")
+    print(f"\n## {name}: {len(calls)} event fits in {minutes:g} minutes\n")
     print("| braked wheels | fits | median ms | p90 ms | fixed part (sweeps = 0), median ms |")
     print("|---|---|---|---|---|")
     for nb in sorted(set(braked)):
@@ -78,9 +88,9 @@ def main() -> None:
             f"| {nb} | {len(ts)} | {statistics.median(ts) * 1e3:.2f} | {p90 * 1e3:.2f} "
             f"| {statistics.median(fs) * 1e3:.2f} |"
         )
-    per_hour = 60.0 / args.minutes
+    per_hour = 60.0 / minutes
     print(
-        f"\nall fits: {sum(full) * per_hour:.2f} s per hour of this drive; "
+        f"\nall fits: {sum(full) * per_hour:.2f} s per hour of this log; "
         f"their fixed part alone {sum(base) * per_hour:.2f} s"
     )
 

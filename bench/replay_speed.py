@@ -40,12 +40,11 @@ from pathlib import Path
 
 import can
 import cantools
-from _drive import CACHE, ROOT, drive_log, sim_log
+from _drive import CACHE, ROOT, resolve_log
 
 from apest.config import load_config
 from apest.fastreplay import fast_replay_log
 from apest.replay import replay_log
-from apest.sim.scenarios import builtin_names
 
 
 def timed(fn: Callable[[], int], repeat: int = 1) -> tuple[int, float]:
@@ -67,19 +66,6 @@ class Summary:
     plain_fps: float
     fast: dict[str, float]  # profile -> ratio
     streaming: dict[str, float]
-
-
-def resolve_log(name: str, minutes: float, cache: Path) -> Path:
-    """A ``--logs`` entry: a simulator scenario, ``stress``, or a file path."""
-    if name == "stress":
-        return drive_log(minutes, cache)
-    scenario, _, seed = name.partition(":")
-    if scenario in builtin_names() and (not seed or seed.isdigit()):
-        return sim_log(scenario, minutes, int(seed or 1), cache)
-    path = Path(name)
-    if not path.is_file():
-        raise SystemExit(f"--logs: {name!r} is neither stress, a scenario nor a file")
-    return path
 
 
 def bench_log(name: str, path: Path, profiles: list[str], repeat: int, profile: bool) -> Summary:
