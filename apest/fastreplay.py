@@ -59,6 +59,7 @@ from apest.replay import (
     ReplayResult,
     TickClock,
     build_report,
+    log_file,
     replay_log,
     tick_runner,
 )
@@ -352,9 +353,7 @@ def replay_with(
     on_event: Callable[[EventResult], None] | None = None,
 ) -> FastRun:
     """Replay a log through a given engine (fresh, or with a restored learned state)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such log file: {path}")
+    path = log_file(path)
     if not engine_supported(engine):
         raise ValueError("an input signal is wider than 63 bits: use apest.replay.replay_log")
     config = engine.config

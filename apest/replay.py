@@ -188,6 +188,18 @@ def _estimate_lines(path: Path) -> int:
     return max(1, int(size / (len(head) / lines))) if lines else 1
 
 
+def log_file(path: str | Path) -> Path:
+    """``path``, if it is a file to replay; else the error that says what it is."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(
+            f"{path} is a directory, not a log file (apest fleet replays directories)"
+        )
+    if not path.is_file():
+        raise FileNotFoundError(f"no such log file: {path}")
+    return path
+
+
 def replay_log(
     path: str | Path,
     config: Config,
@@ -200,9 +212,7 @@ def replay_log(
     on_event: Callable[[EventResult], None] | None = None,
 ) -> ReplayResult:
     """Replay one log through a fresh :class:`Engine`; see the module doc."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such log file: {path}")
+    path = log_file(path)
     engine = Engine(config)
     dt = config.estimator.dt
     stale_ticks = math.ceil(config.estimator.stale_after_s / dt) + 1
@@ -381,7 +391,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     except FileNotFoundError as exc:
         raise UsageError(str(exc).replace("[Errno 2] ", "")) from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+    except IsADirectoryError as exc:
+        raise UsageError(str(exc)) from None
+    except (PermissionError, UnicodeDecodeError) as exc:
         raise UsageError(f"cannot read {args.log}: {exc}") from None
     except StrictError as exc:
         print(f"apest replay: {exc}", file=sys.stderr)

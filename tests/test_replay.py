@@ -24,7 +24,9 @@ import pytest
 import synthlog
 
 from apest.canlog import parse_line
+from apest.cli import main
 from apest.config import load_config
+from apest.fastreplay import fast_replay_log
 from apest.replay import StrictError, replay_log
 
 REPO = Path(__file__).resolve().parents[1]
@@ -239,6 +241,16 @@ def test_strict_stops_at_the_first_bad_line(logs: dict, tmp_path: Path) -> None:
 def test_missing_log_file(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         replay_log(tmp_path / "nope.log", load_config())
+
+
+def test_a_directory_is_named_as_one(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Not 'no such log file': it exists, and apest fleet is what replays directories."""
+    for replay in (replay_log, fast_replay_log):
+        with pytest.raises(IsADirectoryError, match="is a directory, not a log file"):
+            replay(tmp_path, load_config())
+    assert main(["replay", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path} is a directory, not a log file (apest fleet replays directories)" in err
 
 
 # -- the command line (subprocesses: a few only) ---------------------------------------
