@@ -14,13 +14,13 @@ describes the columns.
 
 The vehicle of a log is its parent directory's name (a symbolic link's own, not
 its target's), or what a mapping CSV (``path,vehicle``; a path may be a
-directory) says. A vehicle's logs are replayed
-in time order (of their first frame), each through a fresh engine that resumes
-the learned state the previous log left (``Estimator.state_dict`` / ``restore``),
-as the daemon resumes its saved state after a restart; so every log keeps its
-own tick grid, and a gap between logs counts as what it is, the inputs going
-stale. A file that cannot be replayed, or holds no input frame, is reported in
-one line and skipped: the vehicle goes on from the state before it.
+directory) says. A vehicle's logs are replayed in time order (of their first
+frame), each through a fresh engine that resumes the learned state the previous
+log left (``Estimator.state_dict`` / ``restore``), as the daemon resumes its
+saved state after a restart; so every log keeps its own tick grid, and a gap
+between logs counts as what it is, the inputs going stale. A file that cannot be
+replayed, or holds no input frame, is reported in one line and skipped: the
+vehicle goes on from the state before it.
 
 Vehicles run in parallel: ``--jobs N`` on a process pool, ``--dask local`` on a
 Dask LocalCluster of N single-threaded workers, ``--dask tcp://host:8786`` on an
@@ -210,7 +210,7 @@ def discover(
         p = Path(item)
         if p.is_dir():
             logs = (q for q in p.rglob("*") if q.is_file() and _is_log_name(q))
-            found.extend(sorted(q for q in logs if q.resolve() not in skip))
+            found.extend(sorted(q for q in logs if not skip or q.resolve() not in skip))
         elif p.exists():
             found.append(p)
         else:
