@@ -29,6 +29,7 @@ import synthlog
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from apest.canlog import parse_line
 from apest.codec import CompiledSignal, compile_signal
 from apest.config import BUILTIN_DBC, DATA_DIR, load_config, parse_config
 from apest.engine import Engine
@@ -300,6 +301,25 @@ def test_a_damaged_compressed_log_ends_as_the_streaming_reader_ends_it(
     _check_same(p, tmp_path)
     bad = fast_replay_log(p, load_config()).bad_lines
     assert [b.reason for b in bad][-1].startswith("damaged or truncated compressed file")
+
+
+@pytest.mark.parametrize("writer", ["ASCWriter", "BLFWriter"])
+def test_other_formats_fall_back_to_streaming(drive: Path, tmp_path: Path, writer: str) -> None:
+    """Vector ASC and BLF come through the streaming reader, batched: the same result."""
+    import can
+
+    p = tmp_path / f"drive.{writer[:3].lower()}"
+    out = getattr(can, writer)(p)
+    lines = _lines(drive)
+    for line in lines:
+        f = parse_line(line)
+        out.on_message_received(
+            can.Message(timestamp=f.t, arbitration_id=f.can_id, data=f.data, channel=0)
+        )
+    out.stop()
+    assert not _bulk(p)
+    report = _check_same(p, tmp_path)
+    assert report["frames"] == len(lines) > 10_000
 
 
 def _peak(path: Path) -> int:
