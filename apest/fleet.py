@@ -201,8 +201,8 @@ def discover(
     inputs: Iterable[str | Path], exclude: Iterable[str | Path] = ()
 ) -> tuple[list[Path], list[tuple[str, str]]]:
     """The log files named or found (recursively) in directories; and inputs that are
-    neither. A directory's files in ``exclude`` (the table being written: ``.csv`` is
-    a log format too) are not logs."""
+    neither, or another link to a file already found. A directory's files in
+    ``exclude`` (the table being written: ``.csv`` is a log format too) are not logs."""
     found: list[Path] = []
     problems: list[tuple[str, str]] = []
     skip = {Path(e).resolve() for e in exclude}
@@ -215,13 +215,15 @@ def discover(
             found.append(p)
         else:
             problems.append((str(p), "no such file or directory"))
-    seen: set[Path] = set()
+    seen: dict[Path, str] = {}  # resolved -> the path it was first found as
     unique = []
     for p in found:
-        r = p.resolve()
+        r, here = p.resolve(), os.path.abspath(p)
         if r not in seen:
-            seen.add(r)
+            seen[r] = here
             unique.append(p)
+        elif seen[r] != here:  # another link to a file already taken (else: named twice)
+            problems.append((str(p), f"the same file as {seen[r]}, replayed once"))
     return unique, problems
 
 

@@ -211,6 +211,15 @@ def test_a_vehicle_directory_of_links_names_its_own_vehicle(
     m.write_text("vehicles/truckA_linked,SE-123\narchive,ARCHIVE\n", encoding="utf-8")
     mapped = run_fleet([tmp_path / "vehicles"], mapping=m)
     assert sorted({str(r["vehicle"]) for r in mapped.rows}) == ["ARCHIVE", "SE-123"]
+    # a second link to a log already found is named, not silently dropped; a file
+    # named twice (its directory and itself) is simply replayed once
+    twin = tmp_path / "vehicles" / "truckC_linked" / "twin.log"
+    twin.parent.mkdir()
+    first = sorted((tmp_path / "vehicles" / "truckA_linked").glob("*.log"))[0]
+    twin.symlink_to(first.resolve())
+    again = run_fleet([tmp_path / "vehicles", first])
+    assert again.problems == [(str(twin), f"the same file as {first}, replayed once")]
+    assert [{**r, "vehicle": strip[str(r["vehicle"])]} for r in again.rows] == result.rows
 
 
 def test_jobs_and_dask_give_the_same_table(fleet_dir: Path, result: FleetResult) -> None:
