@@ -9,7 +9,8 @@ For each log, prints frames/s, in the same run and on the same file, for:
   with the seconds per stage (parse, decode + schedule + forward fill, ticks)
   and what the issue's 10x target would leave for the tick loop;
 then one summary table of the ratios. The plain loop and the fast path are timed
-best of ``--repeat`` runs (3), the streaming replay once.
+best of ``--repeat`` runs (3), the fast runs between the plain ones; the streaming
+replay once.
 
 The logs (``--logs``, comma-separated):
 - a simulator scenario by name, ``NAME`` or ``NAME:SEED`` (``apest simulate``, seed 1
@@ -44,7 +45,7 @@ from _drive import CACHE, ROOT, resolve_log
 
 from apest.config import load_config
 from apest.fastreplay import fast_replay_log
-from apest.replay import replay_log
+from apest.replay import ReplayResult, replay_log
 
 
 def timed(fn: Callable[[], int], repeat: int = 1) -> tuple[int, float]:
@@ -106,36 +107,40 @@ def bench_log(name: str, path: Path, profiles: list[str], repeat: int, profile: 
         print(f"| {label} | {n:,} | {s:.2f} | {n / s:,.0f} | {shown} |")
         return ratio
 
-    for label, fn in (
-        ("raw read, 4 MiB blocks (limit)", raw_bytes),
-        ("raw read, line by line", raw_lines),
-        ("plain LogReader + decode_message", plain),
-    ):
-        n, s = timed(fn, repeat if fn is plain else 1)
-        if fn is plain:
-            base = n / s
-        row(label, n, s)
+    configs = {p: load_config(profile=p) for p in profiles}
+    fast_best = dict.fromkeys(profiles, float("inf"))
+    stages: dict[str, dict[str, float]] = {}
+    fast: dict[str, ReplayResult] = {}
+    plain_best = float("inf")
+    # the fast runs between the plain ones: a few seconds of a busy machine then slow
+    # down one sample of each, not every sample of one
+    for _ in range(repeat):
+        plain_best = min(plain_best, timed(plain)[1])
+        for prof_name, config in configs.items():
+            run: dict[str, float] = {}
+            t0 = time.perf_counter()
+            fast[prof_name] = fast_replay_log(path, config, timings=run)
+            took = time.perf_counter() - t0
+            if took < fast_best[prof_name]:
+                fast_best[prof_name], stages[prof_name] = took, run
+    row("raw read, 4 MiB blocks (limit)", *timed(raw_bytes))
+    row("raw read, line by line", *timed(raw_lines))
+    base = n_frames / plain_best
+    row("plain LogReader + decode_message", n_frames, plain_best)
     summary = Summary(name, 0, base, {}, {})
     breakdown: list[tuple[str, dict[str, float], int, bool]] = []
-    for prof_name in profiles:
-        config = load_config(profile=prof_name)
+    for prof_name, config in configs.items():
         streaming = replay_log(path, config)
         summary.streaming[prof_name] = row(
             f"apest replay, streaming, {prof_name} profile", streaming.frames, streaming.elapsed_s
         )
-        stages: dict[str, float] = {}
-        best = float("inf")
-        for _ in range(repeat):  # the stages of the fastest run
-            run: dict[str, float] = {}
-            t0 = time.perf_counter()
-            fast = fast_replay_log(path, config, timings=run)
-            took = time.perf_counter() - t0
-            if took < best:
-                best, stages = took, run
-        summary.fast[prof_name] = row(f"apest fast path, {prof_name} profile", fast.frames, best)
-        summary.wheel_events = max(summary.wheel_events, len(fast.events))
-        same = json.dumps(streaming.report) == json.dumps(fast.report)
-        breakdown.append((prof_name, stages, fast.ticks, same))
+        got = fast[prof_name]
+        summary.fast[prof_name] = row(
+            f"apest fast path, {prof_name} profile", got.frames, fast_best[prof_name]
+        )
+        summary.wheel_events = max(summary.wheel_events, len(got.events))
+        same = json.dumps(streaming.report) == json.dumps(got.report)
+        breakdown.append((prof_name, stages[prof_name], got.ticks, same))
     print("\nfast path, where the time goes (end to end = these stages + the report):\n")
     print("| profile | parse | decode + schedule + fill | ticks (core) | per tick | same report |")
     print("|---|---|---|---|---|---|")
