@@ -45,6 +45,7 @@ from _drive import CACHE, ROOT, resolve_log
 
 from apest.config import load_config
 from apest.fastreplay import fast_replay_log
+from apest.logformats.textio import open_binary
 from apest.replay import ReplayResult, replay_log
 
 
@@ -72,19 +73,19 @@ class Summary:
 def bench_log(name: str, path: Path, profiles: list[str], repeat: int, profile: bool) -> Summary:
     """Every row for one log; returns its ratios."""
     db = cantools.database.load_file(str(ROOT / "dbc" / "apest.dbc"))
-    with open(path, "rb") as fh:
-        n_frames = sum(1 for _ in fh)
+    with open_binary(path) as fh:  # a compressed log's lines, not its bytes'
+        n_lines = sum(1 for _ in fh)
     size = path.stat().st_size
 
     def raw_bytes() -> int:
         with open(path, "rb") as fh:
             while fh.read(4 << 20):
                 pass
-        return n_frames
+        return n_lines
 
     def raw_lines() -> int:
         n = 0
-        with open(path, "rb") as fh:
+        with open_binary(path) as fh:  # decompressed, if compressed
             for _ in fh:
                 n += 1
         return n
@@ -96,7 +97,7 @@ def bench_log(name: str, path: Path, profiles: list[str], repeat: int, profile: 
             n += 1
         return n
 
-    print(f"\n## {name}: {path.name}, {size / 1e6:.0f} MB, {n_frames:,} lines\n")
+    print(f"\n## {name}: {path.name}, {size / 1e6:.0f} MB, {n_lines:,} lines\n")
     print("| path | frames | seconds | frames/s | vs plain |")
     print("|---|---|---|---|---|")
     base = 0.0
@@ -115,7 +116,8 @@ def bench_log(name: str, path: Path, profiles: list[str], repeat: int, profile: 
     # the fast runs between the plain ones: a few seconds of a busy machine then slow
     # down one sample of each, not every sample of one
     for _ in range(repeat):
-        plain_best = min(plain_best, timed(plain)[1])
+        n_frames, took = timed(plain)
+        plain_best = min(plain_best, took)
         for prof_name, config in configs.items():
             run: dict[str, float] = {}
             t0 = time.perf_counter()
