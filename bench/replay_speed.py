@@ -49,14 +49,11 @@ from apest.logformats.textio import open_binary
 from apest.replay import ReplayResult, replay_log
 
 
-def timed(fn: Callable[[], int], repeat: int = 1) -> tuple[int, float]:
-    """``fn()``'s result and its fastest time of ``repeat`` runs (s)."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        n = fn()
-        best = min(best, time.perf_counter() - t0)
-    return n, best
+def timed(fn: Callable[[], int]) -> tuple[int, float]:
+    """``fn()``'s result and the seconds it took."""
+    t0 = time.perf_counter()
+    n = fn()
+    return n, time.perf_counter() - t0
 
 
 @dataclass
