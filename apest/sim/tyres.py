@@ -66,4 +66,5 @@ def wheel_speeds(
     """Speed each wheel reports (m/s) before measurement noise."""
     turn = 1.0 + SIDE[:, None] * curvature[None, :] * (0.5 * track_m)
     radius = 1.0 / (1.0 + radius_error[:, None])
-    return np.maximum(0.0, body_speed[None, :] * (1.0 + slip_ratio) * turn * radius)
+    speeds: FloatArray = np.maximum(0.0, body_speed[None, :] * (1.0 + slip_ratio) * turn * radius)
+    return speeds
