@@ -463,9 +463,17 @@ def _vm_lock(wait_s: float) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def _venv_bin() -> Path:
+    """The bin folder of the environment running the tests (the locked .venv under
+    `make test`, a throwaway one under `make test-latest`); else the repo's .venv."""
+    if sys.prefix != sys.base_prefix:
+        return Path(sys.prefix) / "bin"
+    return REPO / ".venv" / "bin"
+
+
 def _guest_path() -> str:
     py_bin = str(Path(sys.executable).parent)
-    venv_bin = str(REPO / ".venv" / "bin")
+    venv_bin = str(_venv_bin())
     parts = [
         venv_bin,
         py_bin,
@@ -480,7 +488,7 @@ def _guest_path() -> str:
 
 
 def _guest_python() -> str:
-    venv_py = REPO / ".venv" / "bin" / "python"
+    venv_py = _venv_bin() / "python"
     return str(venv_py) if venv_py.exists() else sys.executable
 
 
