@@ -14,12 +14,12 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from apest.codec import InputDecoder, OutputEncoder
 from apest.config import Config, ConfigError
 from apest.core.estimator import Estimator, Marks
 from apest.core.event import EventResult
 from apest.core.signals import VEHICLE_INPUTS
 from apest.core.wheel import Snapshot, WheelEstimator
+from apest.io.codec import InputDecoder, OutputEncoder
 
 #: input groups of APEST_Status.StaleInputs / MissingInputs (bit -> inputs)
 STATUS_GROUPS: tuple[tuple[int, tuple[str, ...]], ...] = (

@@ -33,7 +33,7 @@ def drive_log(minutes: float, cache: Path = CACHE) -> Path:
 
 def sim_log(scenario: str, minutes: float, seed: int = 1, cache: Path = CACHE) -> Path:
     """``apest simulate --scenario SCENARIO --seed SEED`` for ``minutes`` (cached)."""
-    from apest.sim.command import write_outputs
+    from apest.sim.output import write_outputs
 
     cache.mkdir(parents=True, exist_ok=True)
     path = cache / f"sim_{scenario}_seed{seed}_{minutes:g}min.log"

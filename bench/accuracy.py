@@ -69,8 +69,8 @@ def variant_config(name: str) -> Any:
 
 def run_one(task: tuple[str, int, float | None, tuple[str, ...]]) -> dict[str, Any]:
     """Simulate one (scenario, seed) and replay it with every variant asked (in a worker)."""
-    from apest.replay import replay_log
-    from apest.sim.command import write_outputs
+    from apest.replay.streaming import replay_log
+    from apest.sim.output import write_outputs
 
     scenario, seed, duration, variants = task
     out: dict[str, Any] = {"scenario": scenario, "seed": seed, "scores": {}, "replay_s": {}}

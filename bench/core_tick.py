@@ -17,7 +17,7 @@ from _drive import drive_log
 
 from apest.config import load_config
 from apest.engine import Engine
-from apest.logformats import iter_log
+from apest.io.logformats import iter_log
 
 
 def quantile_us(sorted_ns: list[int], q: float) -> float:

@@ -48,7 +48,7 @@ from apest.config import load_config
 from apest.daemon.clock import Durations
 from apest.daemon.notify import SystemdNotifier
 from apest.daemon.service import Daemon, DaemonOptions
-from apest.logformats import iter_log
+from apest.io.logformats import iter_log
 
 INPUT_IDS = (0x18FF100B, 0x18FF110B, 0x18FF120B, 0x18FF130B)
 LAST_INPUT = 0x18FF130B

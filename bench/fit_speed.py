@@ -27,7 +27,7 @@ from _drive import resolve_log
 import apest.core.estimator as estimator_module
 from apest.config import load_config
 from apest.core.onset_fit import fit_event
-from apest.fastreplay import fast_replay_log
+from apest.replay.bulk import fast_replay_log
 
 
 def record_fits(log: Path) -> list[tuple[tuple[Any, ...], dict[str, Any]]]:

@@ -8,16 +8,16 @@ from pathlib import Path
 import cantools
 import pytest
 
-from apest.codec import (
+from apest.config import BUILTIN_DBC, Config, ConfigError, load_config, parse_config
+from apest.core.estimator import Estimator
+from apest.engine import Engine
+from apest.io.codec import (
     InputDecoder,
     OutputEncoder,
     compile_signal,
     j1939_pgn,
     load_dbc,
 )
-from apest.config import BUILTIN_DBC, Config, ConfigError, load_config, parse_config
-from apest.core.estimator import Estimator
-from apest.engine import Engine
 
 DB = cantools.database.load_file(str(BUILTIN_DBC))
 SPEEDS, PRESSURES = 0x18FF100B, 0x18FF110B

@@ -1,9 +1,9 @@
-"""The bulk candump parser (apest.fastlog) yields exactly what the streaming reader yields.
+"""The bulk candump parser (apest.io.bulkcandump) yields exactly what the streaming reader yields.
 
 Frame by frame against ``iter_log(path, "candump")``: fixed-width runs (the fast
 path: the lines as strided 8-byte words) mixed with odd lines of every kind, any
 line ends, any chunk size; and, per character class, every byte value in every
-column of many layouts against :func:`apest.canlog.parse_line`.
+column of many layouts against :func:`apest.io.frames.parse_line`.
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from apest import fastlog
-from apest.canlog import Frame, LogLineError, parse_line
-from apest.fastlog import iter_chunks
-from apest.logformats import BadLine, iter_log
-from apest.logformats.textio import LINE_LIMIT
+from apest.io import bulkcandump as fastlog
+from apest.io.bulkcandump import iter_chunks
+from apest.io.frames import Frame, LogLineError, parse_line
+from apest.io.logformats import BadLine, iter_log
+from apest.io.logformats.textio import LINE_LIMIT
 
 Flat = tuple[list[float], list[int], list[bool], list[int], list[int], list[BadLine]]
 

@@ -1,4 +1,4 @@
-"""The fast replay (apest.fastreplay) gives exactly what the streaming replay gives.
+"""The fast replay (apest.replay.bulk) gives exactly what the streaming replay gives.
 
 Same report dict, same published frames, on synthetic drives, simulator scenarios
 and hostile logs (bad lines, gaps, out-of-order times, short DLC, unknown and
@@ -29,16 +29,16 @@ import synthlog
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from apest.canlog import parse_line
-from apest.codec import CompiledSignal, compile_signal
 from apest.config import BUILTIN_DBC, DATA_DIR, load_config, parse_config
 from apest.engine import Engine
-from apest.fastdecode import decode_array
-from apest.fastlog import iter_chunks
-from apest.fastreplay import _Schedule, chunks_of, fast_replay_log, replay_with
-from apest.logformats import iter_log
-from apest.replay import StrictError, TickClock, replay_log
-from apest.sim.command import write_outputs
+from apest.io.bulkcandump import iter_chunks
+from apest.io.bulkdecode import decode_array
+from apest.io.codec import CompiledSignal, compile_signal
+from apest.io.frames import parse_line
+from apest.io.logformats import iter_log
+from apest.replay.bulk import _Schedule, chunks_of, fast_replay_log, replay_with
+from apest.replay.streaming import StrictError, TickClock, replay_log
+from apest.sim.output import write_outputs
 from apest.sim.scenarios import builtin_names
 
 REPO = Path(__file__).resolve().parents[1]

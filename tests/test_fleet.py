@@ -20,9 +20,9 @@ from hypothesis import strategies as st
 from apest.cli import main
 from apest.config import load_config
 from apest.engine import Engine
-from apest.fastreplay import replay_with
-from apest.fleet import COLUMNS, FleetResult, Trend, run_fleet
-from apest.sim.command import write_outputs
+from apest.fleet.run import COLUMNS, FleetResult, Trend, run_fleet
+from apest.replay.bulk import replay_with
+from apest.sim.output import write_outputs
 
 SHIFT_S = 1000.0
 BRAKES = {
@@ -230,7 +230,7 @@ def test_jobs_and_dask_give_the_same_table(fleet_dir: Path, result: FleetResult)
 
 
 def test_plot_is_written(result: FleetResult, tmp_path: Path) -> None:
-    from apest.fleet_plot import plot_fleet
+    from apest.plots.fleet import plot_fleet
 
     png = tmp_path / "fleet.png"
     plot_fleet(result, png)
@@ -282,7 +282,7 @@ def test_no_drift_is_given_over_a_short_span(result: FleetResult) -> None:
 
 
 def test_drift_needs_five_days_even_over_a_long_span() -> None:
-    from apest.fleet import drift_flags
+    from apest.fleet.run import drift_flags
 
     assert drift_flags(4, 25 * DAY_S, (0.3, 0.01), limit=0.05, min_days=7.0)["flag_drift"] == ""
     assert drift_flags(5, 25 * DAY_S, (0.3, 0.01), limit=0.05, min_days=7.0)["flag_drift"] == 1
@@ -315,7 +315,7 @@ def test_trend_is_the_least_squares_line_through_the_daily_means(
 
 
 def test_drift_plot_is_written(drift_result: FleetResult, tmp_path: Path) -> None:
-    from apest.fleet_plot import plot_fleet
+    from apest.plots.fleet import plot_fleet
 
     png = tmp_path / "drift.png"
     plot_fleet(drift_result, png)
@@ -357,7 +357,7 @@ def test_parquet_without_pyarrow_is_a_usage_error_before_any_replay(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # import fails as if not installed
-    monkeypatch.setattr("apest.fleet.run_fleet", lambda *a, **k: pytest.fail("replayed"))
+    monkeypatch.setattr("apest.fleet.run.run_fleet", lambda *a, **k: pytest.fail("replayed"))
     code = main(["fleet", str(fleet_dir), "--out", str(tmp_path / "f.parquet"), "--quiet"])
     assert code == 2
     assert "pip install 'apest[parquet]'" in capsys.readouterr().err

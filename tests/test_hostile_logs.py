@@ -11,9 +11,9 @@ from pathlib import Path
 import can
 import pytest
 
-from apest.canlog import Frame, format_line
-from apest.logformats import BadLine, detect_format, iter_log
-from apest.logformats.textio import LINE_LIMIT
+from apest.io.frames import Frame, format_line
+from apest.io.logformats import BadLine, detect_format, iter_log
+from apest.io.logformats.textio import LINE_LIMIT
 
 T0 = 1_700_000_000.0
 GOOD = "(1700000000.000000) can0 18FF100B#0102030405060708"

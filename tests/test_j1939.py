@@ -16,11 +16,11 @@ import can
 import cantools
 import pytest
 
-from apest.canlog import Frame, format_line
-from apest.codec import InputDecoder, compile_signal, j1939_pgn
 from apest.config import DATA_DIR, parse_config
 from apest.core.estimator import Estimator
-from apest.logformats import iter_log
+from apest.io.codec import InputDecoder, compile_signal, j1939_pgn
+from apest.io.frames import Frame, format_line
+from apest.io.logformats import iter_log
 
 ROOT = Path(__file__).resolve().parents[1]
 J1939_DBC = ROOT / "dbc" / "j1939.dbc"

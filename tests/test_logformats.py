@@ -12,8 +12,8 @@ from pathlib import Path
 import can
 import pytest
 
-from apest.canlog import Frame
-from apest.logformats import FORMATS, BadLine, detect_format, iter_log
+from apest.io.frames import Frame
+from apest.io.logformats import FORMATS, BadLine, detect_format, iter_log
 
 T0 = 1_700_000_000.0
 

@@ -8,8 +8,8 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from apest.canlog import Frame
-from apest.logformats import FORMATS, BadLine, iter_log
+from apest.io.frames import Frame
+from apest.io.logformats import FORMATS, BadLine, iter_log
 
 TEXT_FORMATS = ["auto", *(name for name in FORMATS if name not in ("blf", "sqlite"))]
 

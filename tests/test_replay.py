@@ -23,11 +23,11 @@ import cantools
 import pytest
 import synthlog
 
-from apest.canlog import parse_line
 from apest.cli import main
 from apest.config import load_config
-from apest.fastreplay import fast_replay_log
-from apest.replay import StrictError, replay_log
+from apest.io.frames import parse_line
+from apest.replay.bulk import fast_replay_log
+from apest.replay.streaming import StrictError, replay_log
 
 REPO = Path(__file__).resolve().parents[1]
 DB = cantools.database.load_file(str(REPO / "dbc" / "apest.dbc"))

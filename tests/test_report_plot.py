@@ -10,7 +10,7 @@ import pytest
 import synthlog
 
 from apest.cli import main
-from apest.report_plot import plot_report
+from apest.plots.report import plot_report
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -10,11 +10,11 @@ import cantools
 import numpy as np
 import pytest
 
-from apest.canlog import parse_line
-from apest.sim.command import register, write_outputs
+from apest.io.frames import parse_line
 from apest.sim.engine import simulate
 from apest.sim.frames import INPUT_MESSAGES, packer
 from apest.sim.logfile import log_lines
+from apest.sim.output import register, write_outputs
 from apest.sim.scenarios import WHEELS, load_scenario
 
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "apest.dbc"

@@ -18,8 +18,8 @@ from typing import Any
 
 import can
 
-from apest.codec import j1939_pgn
 from apest.daemon.inbox import Inbox
+from apest.io.codec import j1939_pgn
 
 #: backoff after the first fault and its ceiling (s)
 BACKOFF_MIN_S = 0.1

@@ -39,7 +39,7 @@ from apest.daemon.state import (
     resolve_state_dir,
 )
 from apest.engine import Engine
-from apest.logs import configure, get_logger
+from apest.logsetup import configure, get_logger
 
 #: ticks between input-staleness checks (and STATUS/watchdog bookkeeping)
 CHECK_EVERY = 10

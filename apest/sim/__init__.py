@@ -11,8 +11,8 @@ The pieces, one concept per module:
 - :mod:`apest.sim.frames`: packing signals into the DBC's frames;
 - :mod:`apest.sim.engine`: the 100 Hz loop tying them together;
 - :mod:`apest.sim.truth`: the ground-truth JSON;
-- :mod:`apest.sim.command`: ``apest simulate``.
+- :mod:`apest.sim.output`: ``apest simulate``.
 
-Everything but :mod:`apest.sim.command` is pure: the same scenario and seed give the
+Everything but :mod:`apest.sim.output` is pure: the same scenario and seed give the
 same arrays, and so the same log bytes.
 """

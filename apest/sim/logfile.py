@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
-from apest.canlog import format_line
+from apest.io.frames import format_line
 from apest.sim.engine import Run
 from apest.sim.frames import INPUT_MESSAGES, packer
 

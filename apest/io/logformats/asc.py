@@ -20,8 +20,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from apest.canlog import Frame, is_hex, parse_seconds
-from apest.logformats.records import (
+from apest.io.frames import Frame, is_hex, parse_seconds
+from apest.io.logformats.records import (
     CAN_FD,
     ERROR_FRAME,
     REMOTE,
@@ -30,7 +30,7 @@ from apest.logformats.records import (
     classic_frame,
     meta,
 )
-from apest.logformats.textio import iter_lines, parse_numbered
+from apest.io.logformats.textio import iter_lines, parse_numbered
 
 _HEADER_WORDS = ("date", "base", "internal", "no", "begin", "end", "//", "version")
 _EDL = 0x1000

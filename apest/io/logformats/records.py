@@ -1,7 +1,7 @@
 """What log readers yield besides frames: :class:`BadLine`, and the checks every reader shares.
 
 Every non-empty line (or binary record) of a log becomes exactly one
-:class:`~apest.canlog.Frame` or one :class:`BadLine`, so counters add up. A
+:class:`~apest.io.frames.Frame` or one :class:`BadLine`, so counters add up. A
 :class:`BadLine` says why, and its :attr:`BadLine.category` sorts the reasons:
 
 - ``"meta"``: file structure (headers, comments, markers, bus statistics); nothing lost;
@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from apest.canlog import Frame
+from apest.io.frames import Frame
 
 #: :attr:`BadLine.reason` texts for the frames apest deliberately does not use
 CAN_FD = "CAN FD frame (not used by apest)"

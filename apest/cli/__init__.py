@@ -16,12 +16,12 @@ from apest import __version__
 
 #: module paths, in the order ``--help`` lists them
 COMMANDS: tuple[str, ...] = (
-    "apest.replay",
+    "apest.replay.streaming",
     "apest.daemon.service",
-    "apest.sim.command",
-    "apest.demo",
-    "apest.fleet",
-    "apest.report_plot",
+    "apest.sim.output",
+    "apest.cli.demo",
+    "apest.fleet.run",
+    "apest.plots.report",
 )
 
 

@@ -23,12 +23,12 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from apest import __version__
-from apest.canlog import format_line
 from apest.config import Config, ConfigError, load_config
 from apest.core.event import EventResult
 from apest.engine import Engine
-from apest.logformats import FORMATS, BadLine, iter_log
-from apest.progress import Progress
+from apest.io.frames import format_line
+from apest.io.logformats import FORMATS, BadLine, iter_log
+from apest.replay.progress import Progress
 
 #: a log gap longer than this (s) is jumped over after the inputs went stale
 MAX_GAP_S = 1.0
@@ -375,7 +375,7 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from apest.cli import UsageError
-    from apest.fastreplay import fast_replay_log  # imports this module: import it here
+    from apest.replay.bulk import fast_replay_log  # imports this module: import it here
 
     try:
         config = load_config(args.config, profile=args.profile)

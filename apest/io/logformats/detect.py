@@ -22,7 +22,7 @@ import itertools
 import re
 from pathlib import Path
 
-from apest.logformats.textio import head_bytes
+from apest.io.logformats.textio import head_bytes
 
 HEAD_SIZE = 65536
 _MAX_LINES = 500
@@ -88,7 +88,7 @@ def sniff_text(text: str) -> str:
 
 
 def detect_format(path: Path) -> str:
-    """The format name (a key of :data:`apest.logformats.FORMATS`) of the log at ``path``."""
+    """The format name (a key of :data:`apest.io.logformats.FORMATS`) of the log at ``path``."""
     head = head_bytes(path, HEAD_SIZE)
     if head.startswith(b"LOGG"):
         return "blf"

@@ -21,8 +21,8 @@ from collections.abc import Iterable, Iterator
 from datetime import datetime
 from pathlib import Path
 
-from apest.canlog import Frame, is_hex
-from apest.logformats.records import (
+from apest.io.frames import Frame, is_hex
+from apest.io.logformats.records import (
     CAN_FD,
     ERROR_FRAME,
     REMOTE,
@@ -30,7 +30,7 @@ from apest.logformats.records import (
     bad,
     classic_frame,
 )
-from apest.logformats.textio import iter_lines, parse_numbered
+from apest.io.logformats.textio import iter_lines, parse_numbered
 
 _DIGITS = "0123456789"
 

@@ -20,8 +20,8 @@ import math
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from apest.canlog import Frame, is_hex, parse_seconds
-from apest.logformats.records import (
+from apest.io.frames import Frame, is_hex, parse_seconds
+from apest.io.logformats.records import (
     CAN_FD,
     ERROR_FRAME,
     REMOTE,
@@ -30,7 +30,7 @@ from apest.logformats.records import (
     classic_frame,
     meta,
 )
-from apest.logformats.textio import iter_lines, parse_numbered
+from apest.io.logformats.textio import iter_lines, parse_numbered
 
 _DIRECTIONS = ("Rx", "Tx")
 _COLUMNS_20 = ("N", "O", "T", "I", "d", "l", "D")

@@ -22,8 +22,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from apest.canlog import Frame
-from apest.logformats.records import (
+from apest.io.frames import Frame
+from apest.io.logformats.records import (
     CAN_FD,
     ERROR_FRAME,
     REMOTE,
@@ -31,7 +31,7 @@ from apest.logformats.records import (
     bad,
     classic_frame,
 )
-from apest.logformats.textio import compression, open_binary
+from apest.io.logformats.textio import compression, open_binary
 
 
 def from_message(recno: int, msg: Any) -> Frame | BadLine:

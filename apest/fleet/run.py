@@ -47,7 +47,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from apest.progress import Progress
+from apest.replay.progress import Progress
 
 #: file names a directory scan takes as logs (compressed ones too)
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".db", ".sqlite", ".txt")
@@ -279,8 +279,8 @@ def group_by_vehicle(
 
 def first_time(path: str | Path, max_items: int = 10000) -> float:
     """The time of the log's first frame (inf if none in the first ``max_items`` items)."""
-    from apest.canlog import Frame
-    from apest.logformats import iter_log
+    from apest.io.frames import Frame
+    from apest.io.logformats import iter_log
 
     try:
         for n, item in enumerate(iter_log(Path(path))):
@@ -297,7 +297,7 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
     """Replay a vehicle's logs in time order, the learned state carried from log to log."""
     from apest.config import load_config
     from apest.engine import Engine
-    from apest.fastreplay import replay_with
+    from apest.replay.bulk import replay_with
 
     res = VehicleResult(job.vehicle)
     try:
@@ -727,7 +727,7 @@ def run(args: argparse.Namespace) -> int:
         print("apest fleet: no vehicle could be replayed", file=sys.stderr)
     write_table(result.rows, args.out)
     if args.plot:
-        from apest.fleet_plot import plot_fleet
+        from apest.plots.fleet import plot_fleet
 
         plot_fleet(result, args.plot)
     if not args.quiet:

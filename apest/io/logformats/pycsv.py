@@ -18,9 +18,17 @@ from base64 import b64decode
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from apest.canlog import Frame, is_hex, parse_seconds
-from apest.logformats.records import CAN_FD, ERROR_FRAME, REMOTE, BadLine, bad, classic_frame, meta
-from apest.logformats.textio import iter_lines
+from apest.io.frames import Frame, is_hex, parse_seconds
+from apest.io.logformats.records import (
+    CAN_FD,
+    ERROR_FRAME,
+    REMOTE,
+    BadLine,
+    bad,
+    classic_frame,
+    meta,
+)
+from apest.io.logformats.textio import iter_lines
 
 HEADER = "timestamp,arbitration_id,extended,remote,error,dlc,data"
 

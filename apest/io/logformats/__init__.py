@@ -1,4 +1,4 @@
-"""CAN log readers: every format yields :class:`apest.canlog.Frame` or :class:`BadLine`.
+"""CAN log readers: every format yields :class:`apest.io.frames.Frame` or :class:`BadLine`.
 
 :func:`iter_log` streams a log of any format in :data:`FORMATS` (plain, gzip,
 bzip2 or xz), telling the format from the content unless ``fmt`` names it. Every
@@ -19,10 +19,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NamedTuple
 
-from apest.canlog import Frame
-from apest.logformats import asc, blf, candump, pycsv, screen, sqlitelog, trc
-from apest.logformats.detect import detect_format
-from apest.logformats.records import BadLine
+from apest.io.frames import Frame
+from apest.io.logformats import asc, blf, candump, pycsv, screen, sqlitelog, trc
+from apest.io.logformats.detect import detect_format
+from apest.io.logformats.records import BadLine
 
 __all__ = ["FORMATS", "BadLine", "LogFormat", "detect_format", "iter_log"]
 

@@ -21,8 +21,8 @@ import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 
-from apest.canlog import Frame
-from apest.logformats.records import (
+from apest.io.frames import Frame
+from apest.io.logformats.records import (
     CAN_FD,
     ERROR_FRAME,
     REMOTE,

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from apest.fleet import FleetResult
+    from apest.fleet.run import FleetResult
 
 
 def plot_fleet(result: FleetResult, out: str | Path) -> None:

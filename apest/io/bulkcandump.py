@@ -1,10 +1,10 @@
 """Bulk candump ``-l`` parsing with numpy: frames as arrays, chunk by chunk.
 
 :func:`iter_chunks` reads a candump ``-l`` file (plain, or gzip, bzip2 or xz
-compressed: :func:`apest.logformats.textio.open_binary`) in chunks of about
+compressed: :func:`apest.io.logformats.textio.open_binary`) in chunks of about
 ``chunk_bytes`` of its text and gives, per chunk, the frames as arrays (time, id,
 extended, data length, data bytes as one little-endian ``uint64``) and the bad
-lines, exactly as :func:`apest.logformats.iter_log` would have yielded them, in
+lines, exactly as :func:`apest.io.logformats.iter_log` would have yielded them, in
 constant memory whatever the file's size.
 
 How: the lines of one length share the layout of the first of them,
@@ -17,7 +17,7 @@ one length (the usual case) the words are strided views of the buffer itself;
 otherwise the lines are grouped by length, long runs of neighbours copied into
 one buffer, scattered lines gathered word by word. Every line that does
 not fit (bad hex, remote or FD frames, odd spacing, non-ASCII, over-long
-lines...) goes through the streaming reader's own :func:`apest.canlog.parse_line`,
+lines...) goes through the streaming reader's own :func:`apest.io.frames.parse_line`,
 so the rules live in one place. Times are exact: ``N / 10**d`` from the digits as
 one integer ``N < 2**53`` is the correctly rounded double, the very value
 ``float(text)`` gives.
@@ -42,9 +42,9 @@ from typing import cast
 import numpy as np
 from numpy.typing import NDArray
 
-from apest.canlog import Frame, LogLineError, parse_line
-from apest.logformats.records import BadLine, bad
-from apest.logformats.textio import LINE_LIMIT, open_binary
+from apest.io.frames import Frame, LogLineError, parse_line
+from apest.io.logformats.records import BadLine, bad
+from apest.io.logformats.textio import LINE_LIMIT, open_binary
 
 #: bytes read per chunk (about 20 k lines of a 51-byte layout; the words of a
 #: chunk stay in the CPU cache)
@@ -654,12 +654,12 @@ def iter_chunks(path: Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[Chunk]:
 
     A compressed file is decompressed on the fly. Its stream must be whole: where
     it is damaged, the decompressor's error is raised (the streaming reader
-    instead ends the file with a bad line; :func:`apest.fastreplay.chunks_of`
+    instead ends the file with a bad line; :func:`apest.replay.bulk.chunks_of`
     checks the stream first and sends a damaged one there).
 
     Lines end at ``\\n``, ``\\r\\n`` or ``\\r`` and blank lines are skipped, as
-    :func:`apest.logformats.textio.iter_lines` does; a line of
-    :data:`~apest.logformats.textio.LINE_LIMIT` characters or more is one bad line.
+    :func:`apest.io.logformats.textio.iter_lines` does; a line of
+    :data:`~apest.io.logformats.textio.LINE_LIMIT` characters or more is one bad line.
 
     One buffer serves the whole file: the unfinished last line of a chunk moves to
     its front and the next read lands right after it, so no chunk is copied.

@@ -1,4 +1,4 @@
-"""Array versions of :class:`apest.codec.CompiledSignal`'s decode rules, for the fast replay.
+"""Array versions of :class:`apest.io.codec.CompiledSignal`'s decode rules, for the fast replay.
 
 :func:`decode_array` applies one compiled signal to many frames at once (each frame
 its data bytes as one little-endian ``uint64``) and gives exactly what
@@ -9,7 +9,7 @@ out-of-range flag outside the DBC's [min, max]. tests/test_fastreplay.py checks
 both agree on every raw value of each field width.
 
 >>> import numpy as np
->>> from apest.codec import CompiledSignal
+>>> from apest.io.codec import CompiledSignal
 >>> sig = CompiledSignal("v", 0, 16, False, 1 / 256, 0.0, 0.0, 250.0, 0xFB00)
 >>> vals, oor = decode_array(sig, np.array([0x2000, 0xFB00, 0xFAFF], dtype=np.uint64))
 >>> vals.tolist(), oor.tolist()
@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from apest.codec import CompiledSignal
+from apest.io.codec import CompiledSignal
 
 #: widest field the array rules take (a 64-bit signed field would overflow int64)
 MAX_LENGTH = 63

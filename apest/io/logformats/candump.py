@@ -1,6 +1,6 @@
 """candump ``-l`` logs (``(1700000000.000000) can0 18FF100B#0102``), read with canlog.
 
->>> from apest.logformats.records import BadLine
+>>> from apest.io.logformats.records import BadLine
 >>> lines = [(1, "(1.000000) can0 123#01\\n"), (2, "(1.1) can0 123##1\\n")]
 >>> [x.reason if isinstance(x, BadLine) else x.data for x in parse_lines(lines)]
 [b'\\x01', 'CAN FD frame (not used by apest)']
@@ -11,9 +11,9 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from apest.canlog import Frame, LogLineError, parse_line
-from apest.logformats.records import BadLine, bad
-from apest.logformats.textio import iter_lines
+from apest.io.frames import Frame, LogLineError, parse_line
+from apest.io.logformats.records import BadLine, bad
+from apest.io.logformats.textio import iter_lines
 
 
 def parse_lines(lines: Iterable[tuple[int, str] | BadLine]) -> Iterator[Frame | BadLine]:

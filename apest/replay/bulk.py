@@ -1,16 +1,16 @@
 """The fast replay: same report, same frames as ``apest replay``, no Python object per frame.
 
-:func:`fast_replay_log` gives exactly what :func:`apest.replay.replay_log` gives
+:func:`fast_replay_log` gives exactly what :func:`apest.replay.streaming.replay_log` gives
 (the same report dict, the same published frames). Per chunk of the file
 (constant memory):
 
-1. parse the lines in bulk (:mod:`apest.fastlog`) if the file is a plain
+1. parse the lines in bulk (:mod:`apest.io.bulkcandump`) if the file is a plain
    candump ``-l`` log; other formats and compressed files come through the
-   streaming readers (:func:`apest.logformats.iter_log`), batched;
-2. decode the configured signals with array rules (:mod:`apest.fastdecode`),
-   grouped by the message the engine's own :class:`~apest.codec.InputDecoder`
+   streaming readers (:func:`apest.io.logformats.iter_log`), batched;
+2. decode the configured signals with array rules (:mod:`apest.io.bulkdecode`),
+   grouped by the message the engine's own :class:`~apest.io.codec.InputDecoder`
    finds for each id;
-3. find the ticks with the streaming replay's own :class:`~apest.replay.TickClock`
+3. find the ticks with the streaming replay's own :class:`~apest.replay.streaming.TickClock`
    (its rules as arrays between gaps, the rules themselves at a gap);
 4. forward-fill per input: the store's values and times at each tick are those
    of the last frame in file order before it (short-DLC frames ignored,
@@ -43,17 +43,17 @@ from typing import TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from apest.canlog import Frame, format_line
-from apest.codec import MessageDecoder
 from apest.config import Config
 from apest.core.event import EventResult
 from apest.engine import Engine
-from apest.fastdecode import decode_array, supported
-from apest.fastlog import CHUNK_BYTES, Chunk, iter_chunks
-from apest.logformats import BadLine, detect_format, iter_log
-from apest.logformats.textio import decompressed_size
-from apest.progress import Progress
-from apest.replay import (
+from apest.io.bulkcandump import CHUNK_BYTES, Chunk, iter_chunks
+from apest.io.bulkdecode import decode_array, supported
+from apest.io.codec import MessageDecoder
+from apest.io.frames import Frame, format_line
+from apest.io.logformats import BadLine, detect_format, iter_log
+from apest.io.logformats.textio import decompressed_size
+from apest.replay.progress import Progress
+from apest.replay.streaming import (
     MAX_BAD_LINES_KEPT,
     MAX_GAP_S,
     ReplayResult,
@@ -82,7 +82,7 @@ def _decoders(engine: Engine) -> list[MessageDecoder]:
 
 @dataclass
 class _Schedule(TickClock):
-    """The streaming replay's tick schedule (:class:`~apest.replay.TickClock`) for the
+    """The streaming replay's tick schedule (:class:`~apest.replay.streaming.TickClock`) for the
     frames of a chunk at once, carried from chunk to chunk."""
 
     t_max: float = -math.inf  # latest frame time so far
@@ -313,7 +313,7 @@ def chunks_of(
     """The log as chunks, and the bytes they come from (a progress bar's total).
 
     Parsed in bulk if candump ``-l``, plain or compressed. A compressed file is
-    first read through once (:func:`~apest.logformats.textio.decompressed_size`;
+    first read through once (:func:`~apest.io.logformats.textio.decompressed_size`;
     gzip at about 300 MB/s), since a damaged stream must end where and as the
     streaming reader ends it; such a file, and every other format, comes through
     the streaming reader.
@@ -355,7 +355,9 @@ def replay_with(
     """Replay a log through a given engine (fresh, or with a restored learned state)."""
     path = log_file(path)
     if not engine_supported(engine):
-        raise ValueError("an input signal is wider than 63 bits: use apest.replay.replay_log")
+        raise ValueError(
+            "an input signal is wider than 63 bits: use apest.replay.streaming.replay_log"
+        )
     config = engine.config
     dt = config.estimator.dt
     sched = _Schedule(dt, math.ceil(config.estimator.stale_after_s / dt) + 1)
@@ -470,7 +472,7 @@ def fast_replay_log(
     chunk_bytes: int = CHUNK_BYTES,
     timings: dict[str, float] | None = None,
 ) -> ReplayResult:
-    """:func:`apest.replay.replay_log`'s result (same arguments), computed in bulk.
+    """:func:`apest.replay.streaming.replay_log`'s result (same arguments), computed in bulk.
 
     Plain candump ``-l`` files are parsed in bulk; other formats come through the
     streaming readers and are decoded and forward-filled in bulk all the same.

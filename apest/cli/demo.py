@@ -196,8 +196,8 @@ def plot(
 def run(args: argparse.Namespace) -> int:
     from apest.cli import UsageError
     from apest.config import load_config
-    from apest.replay import replay_log
-    from apest.sim.command import write_outputs
+    from apest.replay.streaming import replay_log
+    from apest.sim.output import write_outputs
     from apest.sim.scenarios import ScenarioError
 
     if not (0.0 < args.minutes <= 600.0) or not math.isfinite(args.minutes):

@@ -24,8 +24,8 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO, TypeVar, cast
 
-from apest.canlog import Frame
-from apest.logformats.records import BadLine, bad
+from apest.io.frames import Frame
+from apest.io.logformats.records import BadLine, bad
 
 #: longest line read as one piece; longer lines become one :class:`BadLine` each
 LINE_LIMIT = 65536
