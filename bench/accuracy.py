@@ -69,7 +69,7 @@ def variant_config(name: str) -> Any:
 
 def run_one(task: tuple[str, int, float | None, tuple[str, ...]]) -> dict[str, Any]:
     """Simulate one (scenario, seed) and replay it with every variant asked (in a worker)."""
-    from apest.replay.streaming import replay_log
+    from apest.replay import replay_log
     from apest.sim.output import write_outputs
 
     scenario, seed, duration, variants = task

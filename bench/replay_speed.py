@@ -45,8 +45,8 @@ from _drive import CACHE, ROOT, resolve_log
 
 from apest.config import load_config
 from apest.io.logformats.textio import open_binary
+from apest.replay import ReplayResult, replay_log
 from apest.replay.bulk import fast_replay_log
-from apest.replay.streaming import ReplayResult, replay_log
 
 
 def timed(fn: Callable[[], int]) -> tuple[int, float]:

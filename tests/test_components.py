@@ -12,7 +12,7 @@ from apest.core.cusum import LowerCusum
 from apest.core.estimator import Estimator
 from apest.core.observer import AccelerationObserver
 from apest.core.recursive_filter import RecursiveFilter, VarianceAwareFilter
-from apest.replay.streaming import replay_log
+from apest.replay import replay_log
 
 VARIANTS = {
     "observer": "[estimator]\nprofile = 'thesis'\n[estimator.derivative]\nmethod = 'observer'\n",

@@ -31,7 +31,7 @@ from test_daemon_support import (
 )
 
 from apest.config import load_config
-from apest.replay.streaming import replay_log
+from apest.replay import replay_log
 
 WHEELS = ("FL", "FR", "RL", "RR")
 SPEEDS, PRESSURES, DRIVER = 0x18FF100B, 0x18FF110B, 0x18FF120B

@@ -37,7 +37,8 @@ from apest.io.codec import CompiledSignal, compile_signal
 from apest.io.frames import parse_line
 from apest.io.logformats import iter_log
 from apest.replay.bulk import _Schedule, chunks_of, fast_replay_log, replay_with
-from apest.replay.streaming import StrictError, TickClock, replay_log
+from apest.replay.streaming import StrictError, replay_log
+from apest.replay.ticks import TickClock
 from apest.sim.output import write_outputs
 from apest.sim.scenarios import builtin_names
 

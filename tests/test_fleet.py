@@ -20,7 +20,8 @@ from hypothesis import strategies as st
 from apest.cli import main
 from apest.config import load_config
 from apest.engine import Engine
-from apest.fleet.run import COLUMNS, FleetResult, Trend, run_fleet
+from apest.fleet.run import FleetResult, run_fleet
+from apest.fleet.table import COLUMNS, Trend
 from apest.replay.bulk import replay_with
 from apest.sim.output import write_outputs
 
@@ -282,7 +283,7 @@ def test_no_drift_is_given_over_a_short_span(result: FleetResult) -> None:
 
 
 def test_drift_needs_five_days_even_over_a_long_span() -> None:
-    from apest.fleet.run import drift_flags
+    from apest.fleet.table import drift_flags
 
     assert drift_flags(4, 25 * DAY_S, (0.3, 0.01), limit=0.05, min_days=7.0)["flag_drift"] == ""
     assert drift_flags(5, 25 * DAY_S, (0.3, 0.01), limit=0.05, min_days=7.0)["flag_drift"] == 1

@@ -10,11 +10,12 @@ import cantools
 import numpy as np
 import pytest
 
+from apest.cli.simulate import register
 from apest.io.frames import parse_line
 from apest.sim.engine import simulate
 from apest.sim.frames import INPUT_MESSAGES, packer
 from apest.sim.logfile import log_lines
-from apest.sim.output import register, write_outputs
+from apest.sim.output import write_outputs
 from apest.sim.scenarios import WHEELS, load_scenario
 
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "apest.dbc"
@@ -135,7 +136,7 @@ def test_cli_writes_both_files(tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 
 def test_cli_rejects_unknown_scenario(tmp_path: Path) -> None:
-    from apest.cli import UsageError
+    from apest.cli.usage import UsageError
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())

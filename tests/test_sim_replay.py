@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from apest.config import load_config
-from apest.replay.streaming import replay_log
+from apest.replay import replay_log
 from apest.sim.output import write_outputs
 from apest.sim.score import classify, score_run
 

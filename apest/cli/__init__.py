@@ -1,32 +1,48 @@
-"""The ``apest`` command line: one sub-command per module.
+"""The ``apest`` command line: one module per sub-command, each with ``register``.
 
-Each module named in :data:`COMMANDS` provides ``register(subparsers)``, which adds
-its sub-parser and sets ``func`` (``args -> exit code``). Modules keep heavy imports
-(cantools, python-can, numpy) inside their functions so ``apest --help`` stays fast.
+Each module named in :data:`COMMANDS` provides ``register(subparsers)``, which
+adds its sub-parser and sets ``func`` (``args -> exit code``). The modules import
+only argparse at their top; what a command needs (numpy, cantools, python-can,
+the estimator) is imported when it runs, so ``apest --help`` starts at once.
+
+Exit codes: 0 done; 1 the command ran and found a problem (``--strict`` met a
+bad line, a fleet with no vehicle replayed, ``apest inspect`` missing a
+required input); 2 usage: a bad argument, configuration or file, or a missing
+optional package (:class:`apest.extras.MissingExtra`); 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
 from apest import __version__
+from apest.cli.usage import UsageError
+
+__all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
 #: module paths, in the order ``--help`` lists them
 COMMANDS: tuple[str, ...] = (
-    "apest.replay.streaming",
-    "apest.daemon.service",
-    "apest.sim.output",
+    "apest.cli.replay",
+    "apest.cli.run",
+    "apest.cli.simulate",
     "apest.cli.demo",
-    "apest.fleet.run",
-    "apest.plots.report",
+    "apest.cli.fleet",
+    "apest.cli.report",
 )
 
+#: thread-pool sizes of the numerical libraries, set before numpy loads (docs/performance.md)
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
-class UsageError(Exception):
-    """A problem the user can fix (missing file, bad config): one line, exit code 2."""
+
+def single_threaded() -> None:
+    """One BLAS/OpenMP thread unless the user set otherwise: apest's matrices are small,
+    and a pool of busy-waiting threads per core only costs CPU (docs/performance.md)."""
+    for var in _THREAD_VARS:
+        os.environ.setdefault(var, "1")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="apest",
         description=(
             "Learn each wheel's brake application pressure from CAN data and publish it "
-            "back on the bus. See README.md for the method and the CAN layout."
+            "back on the bus. docs/interface.md has the CAN layout, the report and the "
+            "exit codes; each command's --help its options."
         ),
     )
     parser.add_argument("--version", action="version", version=f"apest {__version__}")
@@ -45,11 +62,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    single_threaded()
     parser = build_parser()
     args = parser.parse_args(argv)
+    from apest.extras import MissingExtra
+
     try:
         return int(args.func(args))
-    except UsageError as exc:
+    except (UsageError, MissingExtra) as exc:
         print(f"apest {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,4 +1,4 @@
-"""``apest fleet --plot``: the fleet's estimates at a glance (matplotlib, Agg, imported lazily).
+"""The fleet's estimates at a glance (``apest fleet --plot``).
 
 Left: every wheel's estimate with its spread, one column per wheel position,
 flagged wheels in red and labelled with their vehicle, the nominal constant and
@@ -12,18 +12,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from apest.fleet.run import FleetResult
+from apest.fleet.run import FleetResult
+from apest.plots import pyplot
 
 
 def plot_fleet(result: FleetResult, out: str | Path) -> None:
     """Write the fleet figure as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     rows = [r for r in result.rows if r["estimate_bar"] != ""]
     wheels = list(dict.fromkeys(r["wheel"] for r in result.rows))

@@ -1,4 +1,4 @@
-"""The fast replay: same report, same frames as ``apest replay``, no Python object per frame.
+"""The bulk replay: the streaming replay's report and frames, with no Python object per frame.
 
 :func:`fast_replay_log` gives exactly what :func:`apest.replay.streaming.replay_log` gives
 (the same report dict, the same published frames). Per chunk of the file
@@ -10,7 +10,7 @@
 2. decode the configured signals with array rules (:mod:`apest.io.bulkdecode`),
    grouped by the message the engine's own :class:`~apest.io.codec.InputDecoder`
    finds for each id;
-3. find the ticks with the streaming replay's own :class:`~apest.replay.streaming.TickClock`
+3. find the ticks with the streaming replay's own :class:`~apest.replay.ticks.TickClock`
    (its rules as arrays between gaps, the rules themselves at a gap);
 4. forward-fill per input: the store's values and times at each tick are those
    of the last frame in file order before it (short-DLC frames ignored,
@@ -53,16 +53,9 @@ from apest.io.frames import Frame, format_line
 from apest.io.logformats import BadLine, detect_format, iter_log
 from apest.io.logformats.textio import decompressed_size
 from apest.replay.progress import Progress
-from apest.replay.streaming import (
-    MAX_BAD_LINES_KEPT,
-    MAX_GAP_S,
-    ReplayResult,
-    TickClock,
-    build_report,
-    log_file,
-    replay_log,
-    tick_runner,
-)
+from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, build_report
+from apest.replay.streaming import log_file, replay_log
+from apest.replay.ticks import MAX_GAP_S, TickClock, tick_runner
 
 #: a frame this far (in ticks) from a tick time may start one: the exact schedule decides
 _MARGIN = 0.01
@@ -82,7 +75,7 @@ def _decoders(engine: Engine) -> list[MessageDecoder]:
 
 @dataclass
 class _Schedule(TickClock):
-    """The streaming replay's tick schedule (:class:`~apest.replay.streaming.TickClock`) for the
+    """The streaming replay's tick schedule (:class:`~apest.replay.ticks.TickClock`) for the
     frames of a chunk at once, carried from chunk to chunk."""
 
     t_max: float = -math.inf  # latest frame time so far
@@ -355,9 +348,7 @@ def replay_with(
     """Replay a log through a given engine (fresh, or with a restored learned state)."""
     path = log_file(path)
     if not engine_supported(engine):
-        raise ValueError(
-            "an input signal is wider than 63 bits: use apest.replay.streaming.replay_log"
-        )
+        raise ValueError("an input signal is wider than 63 bits: use the streaming replay_log")
     config = engine.config
     dt = config.estimator.dt
     sched = _Schedule(dt, math.ceil(config.estimator.stale_after_s / dt) + 1)

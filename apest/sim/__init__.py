@@ -11,7 +11,7 @@ The pieces, one concept per module:
 - :mod:`apest.sim.frames`: packing signals into the DBC's frames;
 - :mod:`apest.sim.engine`: the 100 Hz loop tying them together;
 - :mod:`apest.sim.truth`: the ground-truth JSON;
-- :mod:`apest.sim.output`: ``apest simulate``.
+- :mod:`apest.sim.output`: the log and truth files (``apest simulate``).
 
 Everything but :mod:`apest.sim.output` is pure: the same scenario and seed give the
 same arrays, and so the same log bytes.
