@@ -174,7 +174,7 @@ def run_fleet(
     # absolute paths: workers (other processes, other machines) need not share our cwd
     cfg = str(Path(config_path).resolve()) if config_path else None
     work = [VehicleJob(v, tuple(ps), cfg, profile) for v, ps in groups.items()]
-    bar = Progress(len(paths), label="fleet", enabled=None if progress else False)
+    bar = Progress(len(paths), label="fleet", unit=" logs", enabled=None if progress else False)
     done = 0
     results: list[VehicleResult] = []
     source = _run_dask(work, dask, jobs, dask_processes) if dask else _run_local(work, jobs)

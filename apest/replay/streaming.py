@@ -104,7 +104,7 @@ def replay_log(
     tracer = _Trace(engine) if trace else None
     out: TextIO | None = open(out_log, "w", encoding="ascii") if out_log else None  # noqa: SIM115
     channel = config.can.channel
-    bar = Progress(_estimate_lines(path), enabled=None if progress else False)
+    bar = Progress(_estimate_lines(path), unit=" lines", enabled=None if progress else False)
     t0 = time.perf_counter()
     clock = TickClock(dt, stale_ticks)
     on_frame = engine.on_frame
