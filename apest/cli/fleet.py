@@ -91,8 +91,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--drift-bar must be > 0")
     if not args.drift_min_days >= 0:
         raise UsageError("--drift-min-days must be >= 0")
+    # what the run will need, before hours of replay, not after
     if is_parquet(args.out):
-        require(*PARQUET_EXTRA)  # before hours of replay, not after
+        require(*PARQUET_EXTRA)
+    if args.dask:
+        require("dask.distributed", "fleet")
     try:
         result = run_fleet(
             args.inputs,
@@ -123,10 +126,6 @@ def run(args: argparse.Namespace) -> int:
     elif not result.rows:
         print("apest fleet: no vehicle could be replayed", file=sys.stderr)
     write_table(result.rows, args.out)
-    if args.plot:
-        from apest.plots.fleet import plot_fleet
-
-        plot_fleet(result, args.plot)
     if not args.quiet:
         vehicles = len({r["vehicle"] for r in result.rows})
         n_flag = sum(1 for r in result.rows if flagged(r))
@@ -135,4 +134,8 @@ def run(args: argparse.Namespace) -> int:
             f"{n_flag} flagged (> {result.threshold_bar} bar off, or > {result.drift_bar} "
             f"bar per 30 days); {_count(len(result.problems), 'file')} skipped -> {args.out}"
         )
+    if args.plot:  # last: without matplotlib, the table and the summary are out already
+        from apest.plots.fleet import plot_fleet
+
+        plot_fleet(result, args.plot)
     return 0 if result.rows else 1
