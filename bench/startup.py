@@ -1,0 +1,133 @@
+"""Start-up time of the command line, and how many cores a replay keeps busy.
+
+Whole processes, as a user starts them, interleaved (one run of each command in
+turn, ``--repeat`` rounds) and summarised by the median:
+
+- ``python -c pass``: the interpreter alone, the baseline of every ratio;
+- ``apest --help``, ``apest run --help``, ``apest replay --help``: the CLI's own
+  start-up (argument parsing loads no sub-command's numerical code);
+- ``apest run --interface virtual`` until READY=1 (read from a NOTIFY_SOCKET
+  this script listens on, as systemd does): everything the daemon loads before
+  its first tick (numpy, python-can, cantools, the DBC, the engine);
+- ``apest replay LOG`` of a simulated drive: wall time, and CPU time (user +
+  system) over wall time, with apest's default of one BLAS thread and with the
+  thread pool numpy would start by itself (``OPENBLAS_NUM_THREADS`` = cores).
+
+    .venv/bin/python bench/startup.py [--repeat 7] [--minutes 10]
+
+Prints figures; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+APEST = [str(BIN / "apest")]
+
+
+def wall(cmd: list[str], env: dict[str, str] | None = None) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, env=env)
+    return time.perf_counter() - t0
+
+
+def until_ready(workdir: Path) -> float:
+    """Seconds from spawning ``apest run --interface virtual`` to its READY=1."""
+    path = workdir / "notify.sock"
+    path.unlink(missing_ok=True)
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(30.0)
+    env = dict(os.environ, NOTIFY_SOCKET=str(path))
+    cmd = [*APEST, "run", "--interface", "virtual", "--channel", "bench"]
+    cmd += ["--state-dir", str(workdir / "state"), "--log-level", "error"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        while True:
+            msg = sock.recv(4096).decode(errors="replace")
+            if "READY=1" in msg.split("\n"):
+                return time.perf_counter() - t0
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        sock.close()
+
+
+def cpu_over_wall(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """(wall s, CPU s / wall s) of one run of ``cmd`` (its children's rusage)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = wall(cmd, env)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return t, cpu / t
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeat", type=int, default=7, help="rounds (median of these)")
+    ap.add_argument("--minutes", type=float, default=10.0, help="length of the replayed drive")
+    args = ap.parse_args(argv)
+    cores = os.cpu_count() or 1
+    print(f"# apest start-up ({platform.python_version()}, {platform.machine()}, {cores} cores)")
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        log = work / "drive.log"
+        subprocess.run(
+            [
+                *APEST,
+                *("simulate", "--scenario", "all_wheels_flat", "--seed", "1"),
+                *("--out", str(log), "--truth", str(work / "t.json")),
+                *("--duration", str(args.minutes * 60)),
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+        replay = [*APEST, "replay", str(log), "-q", "--json", str(work / "r.json")]
+        own = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+        pool = dict(own, OPENBLAS_NUM_THREADS=str(cores), OMP_NUM_THREADS=str(cores))
+        runs: dict[str, Callable[[], float]] = {
+            "python -c pass": lambda: wall([sys.executable, "-c", "pass"]),
+            "apest --help": lambda: wall([*APEST, "--help"]),
+            "apest run --help": lambda: wall([*APEST, "run", "--help"]),
+            "apest replay --help": lambda: wall([*APEST, "replay", "--help"]),
+            "apest run until READY=1": lambda: until_ready(work),
+        }
+        times: dict[str, list[float]] = {k: [] for k in runs}
+        replays: dict[str, list[tuple[float, float]]] = {"1 thread (apest)": [], "pool": []}
+        for _ in range(args.repeat):
+            for name, run in runs.items():
+                times[name].append(run())
+            replays["1 thread (apest)"].append(cpu_over_wall(replay, own))
+            replays["pool"].append(cpu_over_wall(replay, pool))
+    base = statistics.median(times["python -c pass"])
+    print("\n| command | median s | min s | vs python -c pass |\n|---|---|---|---|")
+    for name, ts in times.items():
+        med = statistics.median(ts)
+        print(f"| `{name}` | {med:.3f} | {min(ts):.3f} | {med / base:.1f}x |")
+    print(f"\nreplay of a {args.minutes:g}-minute drive, median of {args.repeat}:\n")
+    print("| BLAS threads | wall s | CPU s / wall s |\n|---|---|---|")
+    for name, rs in replays.items():
+        label = name if name != "pool" else f"{cores} (numpy's default)"
+        wall_med = statistics.median(r[0] for r in rs)
+        ratio = statistics.median(r[1] for r in rs)
+        print(f"| {label} | {wall_med:.3f} | {ratio:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
