@@ -17,7 +17,7 @@ def register(sub: Any) -> None:
         help="run the live daemon on a CAN interface",
         description=(
             "Listen to the CAN bus, learn each wheel's application pressure and publish "
-            "the estimates (CONTRACT.md), as a systemd service (Type=notify) or in a "
+            "the estimates (docs/interface.md), as a systemd service (Type=notify) or in a "
             "terminal. SIGTERM/SIGINT save the learned state and exit 0; SIGHUP reloads "
             "the configuration. See docs/daemon.md."
         ),

@@ -300,7 +300,7 @@ class OutputEncoder:
             cs = compile_signal(s)
             sigs[s.name] = cs
             used |= ((1 << cs.length) - 1) << cs.start
-        unused = ((1 << (8 * msg.length)) - 1) & ~used  # sent as 1 (CONTRACT.md)
+        unused = ((1 << (8 * msg.length)) - 1) & ~used  # sent as 1 (docs/interface.md)
         can_id = (prio << 26) | (msg.frame_id & 0x03FFFF00) | sa
         return can_id, unused, sigs
 
