@@ -27,7 +27,7 @@ def register(sub: Any) -> None:
     p.add_argument("log", metavar="LOG", help="the log file (candump -l: '(t) can0 18FF100B#...')")
     p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
     p.add_argument("--profile", choices=["default", "thesis"], help="override estimator.profile")
-    p.add_argument("--json", metavar="REPORT", help="write the JSON report (CONTRACT.md) here")
+    p.add_argument("--json", metavar="REPORT", help="write the report (docs/interface.md) here")
     p.add_argument(
         "--out-log", metavar="FRAMES", help="write the published frames as a candump -l log"
     )
@@ -83,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
             json.dump(report, fh, indent=2)
             fh.write("\n")
         os.replace(tmp, args.json)
+    from apest.io.codec import no_speed_frames
+
+    if (problem := no_speed_frames(report)) is not None:
+        raise UsageError(problem)  # the config does not fit the log: one line, exit 2
     if not args.quiet:
         print(summary_table(report))
         rate = result.frames / result.elapsed_s if result.elapsed_s > 0 else 0.0

@@ -23,7 +23,7 @@ def register(sub: Any) -> None:
             "final estimate with its spread, and the rejected events by reason."
         ),
     )
-    p.add_argument("report", metavar="REPORT.json", help="a replay report (CONTRACT.md)")
+    p.add_argument("report", metavar="REPORT.json", help="a replay report (docs/interface.md)")
     p.add_argument("--plot", metavar="FILE.png", help="draw the per-wheel figure here")
     p.add_argument("--title", help="figure title (default: the log's name and profile)")
     p.set_defaults(func=run)

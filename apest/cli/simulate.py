@@ -21,8 +21,10 @@ def register(subparsers: Any) -> None:
         "simulate",
         help="simulate a truck and write a candump log plus its ground truth",
         description=(
-            "Simulate a truck braking on the contract's CAN layout. Same scenario and seed "
-            "give the same bytes. Built-in scenarios: " + ", ".join(builtin_names()) + "."
+            "Simulate a truck braking on the default CAN layout (docs/interface.md). Same "
+            "scenario and seed give the same bytes. Built-in scenarios: "
+            + ", ".join(builtin_names())
+            + "."
         ),
     )
     p.add_argument("--scenario", required=True, help="built-in name or path to a TOML file")

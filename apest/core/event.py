@@ -12,7 +12,7 @@ from enum import IntEnum
 
 
 class WheelState(IntEnum):
-    """EstimateState of CONTRACT.md."""
+    """EstimateState of APEST_Estimate* (docs/interface.md)."""
 
     INIT = 0
     LEARNING = 1

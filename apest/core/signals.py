@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-#: vehicle-level inputs, in the order of CONTRACT.md
+#: vehicle-level inputs, in the order of docs/interface.md
 VEHICLE_INPUTS: tuple[str, ...] = (
     "brake_pedal",
     "accelerator_pedal",

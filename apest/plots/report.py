@@ -4,7 +4,7 @@ One panel per wheel: each accepted observation (the pressure at the point of
 deviation) against the log's time, the estimate after each of them (the
 recursive filter's path), the final estimate with its one-spread band, and the
 rejected events along the bottom, marked by reason. Any report that follows
-CONTRACT.md will do; the keys beyond it (spread, the estimate after each
+docs/interface.md will do; the keys beyond it (spread, the estimate after each
 observation) are drawn when present. Without ``--plot`` the command prints the
 per-wheel table.
 

@@ -23,7 +23,7 @@ MAX_BAD_LINES_KEPT = 100
 
 @dataclass
 class ReplayResult:
-    """What a replay produced: the CONTRACT.md report and the run's figures."""
+    """What a replay produced: the report (docs/interface.md) and the run's figures."""
 
     report: dict[str, Any]
     frames: int = 0
@@ -40,7 +40,7 @@ class ReplayResult:
 def build_report(
     path: Path, config: Config, engine: Engine, result: ReplayResult
 ) -> dict[str, Any]:
-    """The CONTRACT.md replay report, plus additions (counters, bad lines, rules)."""
+    """The replay report of docs/interface.md: the wheels, counters, bad lines, rules."""
     wheels: dict[str, Any] = {}
     for w in engine.estimator.wheels:
         obs = [e for e in result.events if e.wheel == w.name and e.accepted]

@@ -3,7 +3,7 @@
 The layout comes from ``dbc/apest.dbc`` through cantools (start bit, length,
 signedness); packing is vectorised with numpy because a 25-minute log has 600 000
 frames. ``tests/test_sim_frames.py`` checks every message against
-``cantools.Message.encode``. Bits no signal covers are sent as 1 (CONTRACT.md).
+``cantools.Message.encode``. Bits no signal covers are sent as 1 (docs/interface.md).
 
 >>> p = packer("EBS_Driver")
 >>> import numpy as np

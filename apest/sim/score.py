@@ -97,7 +97,7 @@ def events_to_tolerance(estimates: list[float], truth_bar: float, tol: float) ->
 def score_wheel(
     truth: dict[str, Any], wheel: str, report_wheel: dict[str, Any], tol: float = TOLERANCE_BAR
 ) -> WheelScore:
-    """Score one wheel of a CONTRACT.md report against the truth."""
+    """Score one wheel of a replay report (docs/interface.md) against the truth."""
     truth_bar = float(truth["wheels"][wheel]["application_pressure_bar"])
     est = report_wheel.get("estimate_bar")
     score = WheelScore(truth_bar, None if est is None else float(est))
