@@ -32,7 +32,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--minutes", type=float, default=10.0, help="length of the drive (10)")
     p.add_argument("--seed", type=int, default=1, help="simulator seed (1)")
     p.add_argument("--scenario", default="all_wheels_flat", help="scenario (all_wheels_flat)")
-    p.add_argument("--profile", default=None, help="estimator profile (default: the config's)")
+    p.add_argument(
+        "--profile", choices=["default", "thesis"], help="estimator profile (default: default)"
+    )
     p.set_defaults(func=run)
 
 
@@ -78,7 +80,7 @@ def estimate_table(truth: dict[str, Any], report: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from apest.config import load_config
+    from apest.config import ConfigError, load_config
     from apest.plots.demo import plot
     from apest.replay.streaming import replay_log
     from apest.sim.output import write_outputs
@@ -96,7 +98,10 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"simulated {args.scenario} seed {args.seed}: {len(truth['events'])} brake events -> {log}"
     )
-    config = load_config(profile=args.profile)
+    try:
+        config = load_config(profile=args.profile)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
     result = replay_log(log, config, progress=True, trace=True)
     report = result.report
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
