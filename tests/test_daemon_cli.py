@@ -67,9 +67,11 @@ def test_sigterm_saves_state_and_exits_0_with_notify(tmp_path: Path) -> None:
     )
     try:
         ready = recv_until(sock, b"READY=1")
-        assert any(m.startswith(b"READY=1\nSTATUS=FL 0.400 bar ") for m in ready), ready
+        # per wheel: state, estimate, count (no frames here, so the inputs are stale)
+        assert any(m.startswith(b"READY=1\nSTATUS=FL stale 0.400 bar n=0; ") for m in ready), ready
         recv_until(sock, b"WATCHDOG=1")  # the tick loop pings
         recv_until(sock, b"WATCHDOG=1")
+        proc.send_signal(signal.SIGUSR1)  # a health report now
         proc.send_signal(signal.SIGHUP)  # reload the (unchanged) file
         time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
@@ -86,6 +88,9 @@ def test_sigterm_saves_state_and_exits_0_with_notify(tmp_path: Path) -> None:
     names = [e["event"] for e in events]
     assert names[:2] == ["state_absent", "started"]
     assert "config_reloaded" in names
+    (health,) = [e for e in events if e["event"] == "health"]
+    assert health["ticks"] > 0 and health["tick_ms_p99"] >= health["tick_ms_p50"] > 0
+    assert health["frames"]["received"] == 0 and health["core_ticks"] > 0
     assert names[-2:] == ["stopping", "state_saved"]
     assert events[-2]["reason"] == "SIGTERM"
     doc = json.loads((tmp_path / "state" / "state.json").read_text())

@@ -169,13 +169,19 @@ def test_send_faults_are_counted_retried_and_keep_the_estimates(tmp_path: Path) 
             failing.clear()
             n = len(rec.snapshot())
             wait_for(lambda: len(rec.snapshot()) > n + 10, what="sending resumed")
+            wait_for(lambda: "bus_recovered" in run.log.names(), what="recovery logged")
         finally:
             rec.close()
     errors = run.log.events("bus_error")
-    assert errors and errors[0]["op"] == "send" and "105" in errors[0]["error"]
-    retries = [e["retry_in_s"] for e in errors[:3]]
+    # one line for the outage (a line a minute if it lasted), every fault counted
+    assert len(errors) == 1 and errors[0]["op"] == "send" and "105" in errors[0]["error"]
+    assert run.daemon.engine.bus_errors >= 4
+    faults = list(run.daemon.recent_faults)
+    retries = [f.retry_in_s for f in faults[:3]]
     assert retries == sorted(retries) and retries[0] < retries[-1]  # exponential backoff
     assert len(opened) >= 2  # repeated send failures reopened the bus
+    (recovered,) = run.log.events("bus_recovered")
+    assert recovered["faults"] == len(faults) and recovered["reopened"] >= 1
     est = decode_estimates(rec.snapshot())["FL"]
     assert est[-1]["ObservationCount"] == 9  # learned estimates kept
     assert est[-1]["ApplicationPressure"] == pytest.approx(0.5)
@@ -214,8 +220,9 @@ def test_receive_fault_reopens_the_bus(tmp_path: Path) -> None:
 
     with running_daemon(tmp_path, channel=channel, bus_factory=factory) as run:
         wait_for(lambda: len(attempts) >= 3 and run.daemon.link.is_open, what="reopened")
-    ops = [e["op"] for e in run.log.events("bus_error")]
+    ops = [f.op for f in run.daemon.recent_faults]
     assert ops[:2] == ["receive", "open"]
+    assert [e["op"] for e in run.log.events("bus_error")] == ["receive"]  # one per outage
     assert run.daemon.engine.bus_errors >= 2
 
 
@@ -231,7 +238,8 @@ def test_bus_down_at_start_retries_until_ready(tmp_path: Path) -> None:
 
     with running_daemon(tmp_path, channel=channel, bus_factory=factory) as run:
         assert run.daemon.ready.is_set()
-    assert [e["op"] for e in run.log.events("bus_error")] == ["open", "open"]
+    assert [f.op for f in run.daemon.recent_faults] == ["open", "open"]
+    assert [e["op"] for e in run.log.events("bus_error")] == ["open"]
 
 
 # -- configuration refused at start --------------------------------------------------

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import threading
+import time
 from types import FrameType
 from typing import Any
 
@@ -19,7 +21,8 @@ def register(sub: Any) -> None:
             "Listen to the CAN bus, learn each wheel's application pressure and publish "
             "the estimates (docs/interface.md), as a systemd service (Type=notify) or in a "
             "terminal. SIGTERM/SIGINT save the learned state and exit 0; SIGHUP reloads "
-            "the configuration. See docs/daemon.md."
+            "the configuration; SIGUSR1 logs a health report. See docs/daemon.md and "
+            "docs/operations.md."
         ),
     )
     p.add_argument(
@@ -50,15 +53,42 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run_command)
 
 
+class _PythonCanLog(logging.Handler):
+    """python-can's own log lines as ``python_can`` events, the same text at most once
+    a minute: a bus that stays missing makes python-can log the same error at every
+    reopen attempt, and apest already reports each outage itself (``bus_error``)."""
+
+    EVERY_S = 60.0
+
+    def __init__(self, log: object) -> None:
+        super().__init__(logging.WARNING)
+        self._log = log
+        self._last: dict[str, float] = {}
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        now = time.monotonic()
+        if now - self._last.get(text, -self.EVERY_S) < self.EVERY_S:
+            return
+        if len(self._last) > 256:
+            self._last.clear()
+        self._last[text] = now
+        level = "error" if record.levelno >= logging.ERROR else "warning"
+        getattr(self._log, level)("python_can", logger=record.name, message=text)
+
+
 def run_command(args: argparse.Namespace) -> int:
     """``apest run``: a thin wrapper mapping signals onto :class:`Daemon`."""
     import can
 
     from apest.daemon.service import Daemon, DaemonError, DaemonOptions
-    from apest.logsetup import configure
+    from apest.logsetup import configure, get_logger
 
     fmt = {"auto": None, "json": True, "console": False}[args.log_format]
     configure(json=fmt, level=args.log_level)
+    can_log = logging.getLogger("can")
+    can_log.addHandler(_PythonCanLog(get_logger()))
+    can_log.propagate = False
     if args.interface not in can.VALID_INTERFACES:
         known = ", ".join(sorted(can.VALID_INTERFACES))
         raise UsageError(f"--interface {args.interface}: unknown (python-can has: {known})")
@@ -83,10 +113,16 @@ def run_command(args: argparse.Namespace) -> int:
     def on_hup(_signum: int, _frame: FrameType | None) -> None:
         daemon.request_reload()
 
-    previous = {
-        s: signal.signal(s, h)
-        for s, h in ((signal.SIGTERM, on_stop), (signal.SIGINT, on_stop), (signal.SIGHUP, on_hup))
-    }
+    def on_usr1(_signum: int, _frame: FrameType | None) -> None:
+        daemon.request_health()
+
+    handlers = (
+        (signal.SIGTERM, on_stop),
+        (signal.SIGINT, on_stop),
+        (signal.SIGHUP, on_hup),
+        (signal.SIGUSR1, on_usr1),
+    )
+    previous = {s: signal.signal(s, h) for s, h in handlers}
     try:
         daemon.run(stop)
     except can.CanInterfaceNotImplementedError as exc:

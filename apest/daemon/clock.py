@@ -115,6 +115,16 @@ class Durations:
         n = min(self.count, self._size)
         return list(self._buf[:n])
 
+    def since(self, count: int) -> list[float]:
+        """The durations added after the ``count``-th (as many as the ring still holds).
+
+        >>> d = Durations(4); [d.add(x) for x in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)] and None
+        >>> d.since(3), d.since(0), d.since(6)
+        ([4.0, 5.0, 6.0], [3.0, 4.0, 5.0, 6.0], [])
+        """
+        first = max(count, self.count - self._size)
+        return [self._buf[i % self._size] for i in range(first, self.count)]
+
     def percentile(self, q: float) -> float:
         """The ``q`` quantile (0..1) of the kept durations (0.0 when empty).
 

@@ -8,6 +8,18 @@ this thread waking late does not jitter the samples. The tick thread drains it
 (:meth:`Inbox.drain`) at the start of each tick, so decoding and the core run
 on one thread, in arrival order, exactly as in replay. Receive errors are queued
 too; the bus link acts on them.
+
+Frames that are not data are counted by kind and never queued: error frames
+(socketcan delivers them to every socket), remote frames, and CAN FD frames
+(the bus is opened with FD frames on, so that an FD frame on an input id is
+counted here instead of being dropped by the kernel without a trace).
+
+>>> box = Inbox(lambda: 5.0)
+>>> box.on_message_received(can.Message(arbitration_id=0x18FF100B, data=bytes(8)))
+>>> box.on_message_received(can.Message(arbitration_id=0x18FF100B, data=bytes(12), is_fd=True))
+>>> box.on_message_received(can.Message(arbitration_id=0x4, is_error_frame=True))
+>>> box.received, box.fd_frames, box.error_frames, box.ignored
+(1, 1, 1, 2)
 """
 
 from __future__ import annotations
@@ -43,11 +55,34 @@ class Inbox(can.Listener):
         self._maxlen = maxlen
         self.received = 0
         self.dropped = 0  #: frames pushed out unprocessed because the queue was full
-        self.ignored = 0  #: error and remote frames
+        self.error_frames = 0  #: error frames (bus errors the controller reports)
+        self.remote_frames = 0  #: remote (RTR) frames: no data
+        self.fd_frames = 0  #: CAN FD frames: the contract's inputs are classic CAN
+
+    @property
+    def ignored(self) -> int:
+        """Frames that were not classic data frames (error, remote, FD)."""
+        return self.error_frames + self.remote_frames + self.fd_frames
+
+    def counts(self) -> dict[str, int]:
+        """The counters, for the operations log."""
+        return {
+            "received": self.received,
+            "queue_dropped": self.dropped,
+            "error_frames": self.error_frames,
+            "remote_frames": self.remote_frames,
+            "fd_frames": self.fd_frames,
+        }
 
     def on_message_received(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame:
-            self.ignored += 1
+        if msg.is_error_frame:
+            self.error_frames += 1
+            return
+        if msg.is_remote_frame:
+            self.remote_frames += 1
+            return
+        if msg.is_fd:
+            self.fd_frames += 1
             return
         if len(self._frames) == self._maxlen:
             self.dropped += 1

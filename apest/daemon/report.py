@@ -100,10 +100,22 @@ def _r(v: float | None) -> float | None:
     return None if v is None else round(v, 4)
 
 
-def status_line(engine: Engine, stale: int, bus_open: bool) -> str:
-    """One line for systemd's STATUS=: each wheel's estimate and the health counters."""
+def status_line(
+    engine: Engine, stale: int, bus_open: bool, yielded: list[int] | None = None
+) -> str:
+    """One line for systemd's STATUS=: each wheel's state, estimate and observation
+    count, then the health counters and what is wrong (stale input groups, the bus
+    down, output ids yielded to another sender).
+
+    >>> from apest.config import load_config
+    >>> line = status_line(Engine(load_config()), 2, False, [0x18FF2080])
+    >>> line.split(" | ")[0].split("; ")[0]
+    'FL stale 0.400 bar n=0'
+    >>> line.split(" | ")[1]
+    'overruns=0 bus_errors=0 decode_errors=0 stale=brake_pressures bus=down yielded=0x18FF2080'
+    """
     parts = [
-        f"{w.name} {w.filter.estimate:.3f} bar {w.state.label} n={w.filter.count}"
+        f"{w.name} {w.state.label} {w.filter.estimate:.3f} bar n={w.filter.count}"
         for w in engine.estimator.wheels
     ]
     health = f"overruns={engine.overruns} bus_errors={engine.bus_errors}"
@@ -112,4 +124,6 @@ def status_line(engine: Engine, stale: int, bus_open: bool) -> str:
         health += " stale=" + ",".join(group_names(stale))
     if not bus_open:
         health += " bus=down"
+    if yielded:
+        health += " yielded=" + ",".join(f"0x{i:08X}" for i in yielded)
     return "; ".join(parts) + " | " + health

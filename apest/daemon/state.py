@@ -9,7 +9,20 @@ another schema or fingerprint is *foreign*. Either is moved aside
 never silently learned on, and never lost.
 
 Writing: a temporary file in the same folder, fsync, rename over the old one,
-fsync the folder. A crash at any point leaves the old or the new file whole.
+fsync the folder. A crash at any point leaves the old or the new file whole;
+the temporary file a crash leaves behind is removed at the next start
+(:meth:`StateFile.remove_temporaries`).
+
+>>> import tempfile
+>>> d = Path(tempfile.mkdtemp())
+>>> f = StateFile(d)
+>>> f.save({"FL": {"estimate": 0.4, "count": 3, "var": 0.01}}, "abc") > 0
+True
+>>> f.load("abc").wheels
+{'FL': {'count': 3.0, 'estimate': 0.4, 'var': 0.01}}
+>>> _ = (d / ".state.json.x1.tmp").write_text('{"schema"')  # a save killed midway
+>>> f.remove_temporaries(), f.load("abc").outcome
+(['.state.json.x1.tmp'], 'restored')
 """
 
 from __future__ import annotations
@@ -106,6 +119,18 @@ class StateFile:
     def __init__(self, directory: Path, name: str = STATE_FILE) -> None:
         self.dir = directory
         self.path = directory / name
+        #: fault injection (tests only, APEST_FAULT_INJECT=save_pause_s=S): pause this
+        #: long with half of the temporary file written, so a kill lands mid-save
+        self.pause_s = 0.0
+
+    def remove_temporaries(self) -> list[str]:
+        """Delete the temporary files of saves that never finished; return their names."""
+        removed = []
+        for tmp in sorted(self.dir.glob(f".{self.path.name}.*.tmp")):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                removed.append(tmp.name)
+        return removed
 
     def document(self, wheels: WheelStates, fp: str) -> dict[str, Any]:
         return {
@@ -122,7 +147,15 @@ class StateFile:
         fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{self.path.name}.", suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
+                if self.pause_s > 0:
+                    half = len(data) // 2
+                    fh.write(data[:half])
+                    fh.flush()
+                    time.sleep(self.pause_s)
+                    data_rest = data[half:]
+                else:
+                    data_rest = data
+                fh.write(data_rest)
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, self.path)

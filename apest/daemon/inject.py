@@ -1,0 +1,82 @@
+"""Test-only fault injection for the daemon's fault scenarios (docs/operations.md).
+
+``APEST_FAULT_INJECT`` in the daemon's environment, read once at start, arms
+faults that cannot be caused from outside the process:
+
+- ``fit_error=N``: the N-th braking-event fit of this process raises
+  :class:`InjectedFault` (the core drops that fit's events with reason
+  ``fit_error`` and goes on);
+- ``save_pause_s=S``: every state save pauses S seconds with half of its
+  temporary file written, so that a ``kill -9`` lands in the middle of a save.
+
+The pure core is not changed for this: the fit is wrapped on the daemon's own
+estimator instance (:func:`arm_fit_error`), nothing global is patched. An armed
+daemon says so at start (``fault_injection_armed``, a warning).
+
+>>> parse_faults("fit_error=2, save_pause_s=1.5")
+{'fit_error': 2.0, 'save_pause_s': 1.5}
+>>> parse_faults("")
+{}
+>>> parse_faults("boom=1")
+Traceback (most recent call last):
+...
+ValueError: APEST_FAULT_INJECT: unknown fault 'boom' (known: fit_error, save_pause_s)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Generator
+from typing import Any
+
+ENV = "APEST_FAULT_INJECT"
+KNOWN = ("fit_error", "save_pause_s")
+
+
+class InjectedFault(RuntimeError):
+    """The exception an armed fault raises."""
+
+
+def parse_faults(text: str) -> dict[str, float]:
+    """``name=value`` pairs, comma separated; raises ValueError naming a bad one."""
+    out: dict[str, float] = {}
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if name not in KNOWN:
+            raise ValueError(f"{ENV}: unknown fault {name!r} (known: {', '.join(KNOWN)})")
+        try:
+            number = float(value) if sep else math.nan
+        except ValueError:
+            number = math.nan
+        if not math.isfinite(number) or number < 0:
+            raise ValueError(f"{ENV}: {name} needs a number >= 0, not {value.strip()!r}")
+        out[name] = number
+    return out
+
+
+def _raising(n: int) -> Generator[None, None, Any]:
+    raise InjectedFault(f"injected fault in braking-event fit {n} ({ENV})")
+    yield  # pragma: no cover - makes this a generator
+
+
+def arm_fit_error(estimator: Any, nth: int) -> None:
+    """Make the ``nth`` event fit that ``estimator`` starts raise on its first step.
+
+    The estimator starts a fit by ``_launch`` setting its ``_job`` (the fit's
+    steps); the wrapper lets it, then swaps the N-th job for one that raises.
+    """
+    launch = estimator._launch
+    launched = [0]
+
+    def wrapped(*args: Any, **kwargs: Any) -> None:
+        launch(*args, **kwargs)
+        if estimator._job is not None:
+            launched[0] += 1
+            if launched[0] == nth:
+                estimator._job = _raising(nth)
+
+    estimator._launch = wrapped
