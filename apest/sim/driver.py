@@ -8,21 +8,31 @@ one wheel, one axle, all wheels, altered per-wheel pressure) and which disturban
 accompanies it (retarder, ABS on a slippery patch, a curve, or only a light touch of
 the pedal that stays below every application pressure).
 
+Application rates are drawn uniformly, or log-uniformly (``ramp_scale = "log"``) so
+that a 1-10 bar/s range has as many slow applications as fast ones. A scenario with
+a load change (:mod:`apest.sim.loadchange`) has one *stop*: the first cycle after
+``stop_at_s`` brakes all wheels to a standstill, the parking brake holds the truck
+for ``stand_s`` while the load changes half-way, then the cycles go on from rest.
+
 The driver sees only what a driver sees (speed, time, the resistance it feels) and
 answers with a :class:`Command` every 10 ms.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from apest.sim.scenarios import KINDS, DriverSpec, EventMix, Spec, draw
+from apest.sim.scenarios import KINDS, DriverSpec, EventMix, Spec, draw, draw_log
 
 IDLE_SPEED_MPS = 15.0 / 3.6
 RELEASE_SPEED_MPS = 15.0 / 3.6
 PEDAL_FULL_BAR = 7.5
+#: a stopping truck counts as stopped (the parking brake takes over) below this speed
+STOP_SPEED_MPS = 0.05
 
 
 @dataclass
@@ -37,6 +47,10 @@ class Command:
     curvature: float = 0.0
     accel_pedal_pct: float = 0.0
     brake_pedal_pct: float = 0.0
+    #: the parking brake holds the truck at a standstill
+    parked: bool = False
+    #: the load changes during this tick (once, half-way through a stop)
+    load_change: bool = False
 
 
 @dataclass
@@ -103,6 +117,14 @@ class Driver:
     _free_curve: float = 0.0
     _free_curve_left: float = 0.0
     _phase: str = "apply"
+    #: the stop of a load change: the first cycle planned after this time (s)
+    stop_at_s: float = math.inf
+    stand_s: float = 0.0
+    stop_depth_bar: float = 1.5
+    _t: float = 0.0
+    _stop_planned: bool = False
+    _parked: bool = False
+    _loaded: bool = False
 
     def _new_plan(self) -> Plan:
         rng, sp = self.rng, self.spec
@@ -124,7 +146,8 @@ class Driver:
                 full = int(rng.integers(4))
                 for i in range(4):
                     factors[i] = 1.0 if i == full else draw(rng, sp.altered_factor)
-        ramp, depth = draw(rng, sp.ramp_bar_per_s), draw(rng, sp.depth_bar)
+        draw_ramp = draw_log if sp.ramp_scale == "log" else draw
+        ramp, depth = draw_ramp(rng, sp.ramp_bar_per_s), draw(rng, sp.depth_bar)
         if kind == "abs":
             ramp, depth = float(rng.uniform(6.0, 10.0)), float(rng.uniform(3.5, 5.0))
         if kind == "touch":
@@ -135,7 +158,7 @@ class Driver:
         if kind == "turning":  # a junction or roundabout: slow down, turn in while coasting
             curvature = float(rng.choice([-1.0, 1.0])) / draw(rng, self.turn_radius)
             target = min(target, draw(rng, self.turn_speed) / 3.6)
-        return Plan(
+        plan = Plan(
             kind=kind,
             mode=mode,
             wheels=wheels,
@@ -154,12 +177,27 @@ class Driver:
             curve_delay_s=float(rng.uniform(0.0, coast)),
             mu=float(rng.uniform(0.08, 0.14)) if kind == "abs" else 0.0,
         )
+        if not self._stop_planned and self._t >= self.stop_at_s:
+            self._stop_planned = True
+            plan = dataclasses.replace(
+                plan,
+                kind="stop",
+                mode="all_wheels",
+                wheels=(0, 1, 2, 3),
+                factors=(1.0, 1.0, 1.0, 1.0),
+                depth=self.stop_depth_bar,
+                hold_s=math.inf,
+                curvature=0.0,
+                mu=0.0,
+            )
+        return plan
 
     def _go(self, state: str) -> None:
         self.state, self.since = state, 0.0
 
     def step(self, tick: int, v: float, resist_n: float, chamber_max_bar: float) -> Command:
         """The command for this tick; ``resist_n`` is drag + rolling + slope force now."""
+        self._t = tick * self.dt
         if self.plan is None:
             self.plan = self._new_plan()
         plan, dt = self.plan, self.dt
@@ -186,12 +224,20 @@ class Driver:
             cmd.low_mu = plan.mu
             cmd.retarder_on = plan.kind == "retarder" and self.since >= plan.retarder_delay_s
             if self.since >= plan.coast_s:
-                if v < self.spec.min_brake_speed_kmh / 3.6:
+                if v < self.spec.min_brake_speed_kmh / 3.6 and plan.kind != "stop":
                     self._go("settle")
                 else:
                     self._start_brake(tick, plan)
         elif self.state == "brake":
             self._brake(tick, v, plan, chamber_max_bar, cmd)
+        elif self.state == "stand":  # a stop: parked, the load changes half-way
+            cmd.parked = True
+            if not self._loaded and self.since >= 0.5 * self.stand_s:
+                cmd.load_change = self._loaded = True
+            if self.since >= self.stand_s:
+                self._parked = False
+                self.plan = self._new_plan()
+                self._go("accel")
         else:  # settle: feet off the pedals, clutch as it was, for a second or two
             cmd.clutch_open = plan.clutch_open
             cmd.curvature = plan.curvature
@@ -220,7 +266,10 @@ class Driver:
                 self._phase = "release"
         else:
             self._demand = max(0.0, self._demand - plan.release_rate * dt)
-        if self._phase != "release" and v < RELEASE_SPEED_MPS + 2.0:
+        if plan.kind == "stop":  # brake to a standstill, then the parking brake holds
+            if self._phase != "release" and v <= STOP_SPEED_MPS:
+                self._phase, self._parked = "release", True
+        elif self._phase != "release" and v < RELEASE_SPEED_MPS + 2.0:
             self._phase = "release"
         self._peak = max(self._peak, self._demand)
         ep = self.episodes[-1]
@@ -237,10 +286,11 @@ class Driver:
         cmd.low_mu = plan.mu
         coast_and_brake = plan.coast_s + self.since
         cmd.retarder_on = plan.kind == "retarder" and coast_and_brake >= plan.retarder_delay_s
+        cmd.parked = self._parked
         if self._phase == "release" and self._demand <= 0.0 and chamber_max < 0.02:
             ep.end_tick = tick
             cmd.retarder_on = False
-            self._go("settle")
+            self._go("stand" if plan.kind == "stop" else "settle")
 
     def _free_curves(self, cmd: Command) -> None:
         """Curves on the open road while accelerating, never near a brake event."""

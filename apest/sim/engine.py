@@ -1,10 +1,15 @@
 """The 100 Hz simulation loop: driver, brakes, body, then the ECU's signals.
 
 Per 10 ms tick the driver commands, each chamber follows its demand
-(:func:`apest.sim.brakes.chamber_step`), the brake forces of eq. 8 (linearised) and
-the driveline, retarder and resistance forces drive eq. 29-30, integrated with RK4
-(:func:`apest.sim.vehicle.rk4_speed`). Wheel speeds, normal loads and the bus
-signals are computed afterwards for the whole run at once.
+(:func:`apest.sim.brakes.chamber_step`), the brake forces of eq. 8 (linearised, or
+with a smooth knee and a torque lag: :mod:`apest.sim.braketorque`; at a drifting
+application pressure: :mod:`apest.sim.drift`) and the driveline, retarder and
+resistance forces drive eq. 29-30, integrated with RK4
+(:func:`apest.sim.vehicle.rk4_speed`). A stop may change the load
+(:mod:`apest.sim.loadchange`). Wheel speeds, normal loads and the bus signals are
+computed afterwards for the whole run at once: through the wheel-speed and
+pressure sensors (:mod:`apest.sim.wheelsensor`, :mod:`apest.sim.pressuresensor`)
+where the scenario has them, and timed on the bus (:mod:`apest.sim.bus`).
 
 >>> from apest.sim.scenarios import load_scenario
 >>> run = simulate(load_scenario("all_wheels_flat"), seed=3, duration_s=30.0)
@@ -21,14 +26,19 @@ import numpy as np
 import numpy.typing as npt
 
 from apest.sim import measurement as meas
+from apest.sim import pressuresensor, wheelsensor
 from apest.sim.brakes import brake_force, chamber_step
+from apest.sim.braketorque import TorqueLag, knee_force
+from apest.sim.bus import Schedule, schedule
 from apest.sim.driver import Driver, Episode
 from apest.sim.frames import INPUT_MESSAGES
-from apest.sim.params import Truck, draw_truck
+from apest.sim.holdout import holdout_scenario, root_rng
+from apest.sim.loadchange import Load, after_change
+from apest.sim.params import CHAIN_STREAMS, NO_CHAIN, Chain, Truck, draw_chain, draw_truck
 from apest.sim.road import slope_signal
 from apest.sim.scenarios import Scenario
 from apest.sim.tyres import normal_loads, slip, wheel_speeds
-from apest.sim.vehicle import G, accel, air_drag, grade_forces, rk4_speed
+from apest.sim.vehicle import Body, G, accel, air_drag, grade_forces, rk4_speed
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -66,27 +76,55 @@ class Run:
     episodes: tuple[Episode, ...]
     #: raw integer values per message and signal
     raw: dict[str, dict[str, IntArray]]
+    #: the realistic chain's parameters (all off for the older scenarios)
+    chain: Chain = NO_CHAIN
+    #: each wheel's true (chamber) application pressure per tick, shape (4, n); only
+    #: when one drifts (else it is ``truck.application_bar`` throughout)
+    application: FloatArray | None = None
+    #: the tick at which the load changed, and the load after it (None: no change)
+    load_tick: int = -1
+    load_after: Load | None = None
+    #: the bus's frame schedule; None: the fixed order of every tick, nothing lost
+    schedule: Schedule | None = None
+    holdout: bool = False
 
 
 def _lag(x: float, target: float, tau: float) -> float:
     return x + (target - x) * (1.0 - math.exp(-DT / tau))
 
 
-def simulate(sc: Scenario, seed: int, duration_s: float | None = None) -> Run:
-    """Run ``sc`` with ``seed`` for ``duration_s`` (default: the scenario's)."""
+def _static_loads(mass_kg: float, front_share: float) -> tuple[float, float, float, float]:
+    return (
+        0.5 * mass_kg * G * front_share,
+        0.5 * mass_kg * G * front_share,
+        0.5 * mass_kg * G * (1.0 - front_share),
+        0.5 * mass_kg * G * (1.0 - front_share),
+    )
+
+
+def simulate(
+    sc: Scenario, seed: int, duration_s: float | None = None, *, holdout: bool = False
+) -> Run:
+    """Run ``sc`` with ``seed`` for ``duration_s`` (default: the scenario's).
+
+    ``holdout`` draws from the seed's holdout stream and widens the scenario's ranges
+    (:mod:`apest.sim.holdout`): trucks no ordinary seed gives.
+    """
+    if holdout:
+        sc = holdout_scenario(sc)
     duration = sc.duration_s if duration_s is None else float(duration_s)
     n = max(1, round(duration / DT))
-    r_truck, r_driver, r_meas, r_abs = np.random.default_rng(seed).spawn(4)
+    streams = root_rng(seed, holdout).spawn(4 + len(CHAIN_STREAMS))
+    r_truck, r_driver, r_meas, r_abs = streams[:4]
+    chain_rngs = dict(zip(CHAIN_STREAMS, streams[4:], strict=True))
     truck = draw_truck(sc, r_truck)
+    chain = draw_chain(sc, truck, chain_rngs)
     body = truck.body
     m = body.mass_kg
     pa, gain, knee = truck.application_bar, truck.brake_gain, truck.knee_bar
-    static_n = (
-        0.5 * m * G * truck.front_share,
-        0.5 * m * G * truck.front_share,
-        0.5 * m * G * (1.0 - truck.front_share),
-        0.5 * m * G * (1.0 - truck.front_share),
-    )
+    static_n = _static_loads(m, truck.front_share)
+    pa0, drift, torque, plan = pa, chain.drift, chain.torque, chain.load
+    lags = [TorqueLag(torque.lag_s[i], DT) for i in range(4)] if torque is not None else None
     abs_phase = r_abs.uniform(0.0, 2.0 * math.pi, size=4).tolist()
     driver = Driver(
         spec=sc.driver,
@@ -101,6 +139,11 @@ def simulate(sc: Scenario, seed: int, duration_s: float | None = None) -> Run:
         mass_kg=m,
         dt=DT,
     )
+    if plan is not None:
+        driver.stop_at_s, driver.stand_s = plan.at_s, plan.stand_s
+        driver.stop_depth_bar = plan.stop_depth_bar
+    application = np.empty((4, n)) if drift.active else None
+    load_tick, load_after = -1, None
 
     speed = np.empty(n)
     grade = np.empty(n)
@@ -117,22 +160,42 @@ def simulate(sc: Scenario, seed: int, duration_s: float | None = None) -> Run:
     acc_pedal = np.empty(n)
     brk_pedal = np.empty(n)
 
+    def static_force(i: int, p_i: float, pa_i: float) -> float:
+        if torque is None:
+            return brake_force(p_i, pa_i, gain[i], knee[i])
+        return knee_force(p_i, pa_i, gain[i], torque.width_bar[i], torque.shape)
+
     v, x, curv, dl, ret = START_SPEED_MPS, 0.0, 0.0, 0.0, 0.0
     p = [0.0, 0.0, 0.0, 0.0]
     latched = False
     for k in range(n):
         t = k * DT
+        if application is not None:
+            pa = drift.at(pa0, t)
+            application[:, k] = pa
         g = truck.hills.grade_at(x)
         roll, slope_n = grade_forces(body, g)
         cmd = driver.step(k, v, air_drag(body, v) + roll + slope_n, max(p))
+        if cmd.load_change and plan is not None and load_after is None:
+            before = Load(m, truck.front_share, truck.radius_error)
+            load_after = after_change(
+                before, plan.delta_kg, plan.share_change, plan.radius_per_tonne
+            )
+            load_tick, m = k, load_after.mass_kg
+            body = Body(m, body.cda_m2, body.air_density, body.rolling_coeff)
+            static_n = _static_loads(m, load_after.front_share)
+            driver.max_drive_n = truck.max_drive_n / truck.body.mass_kg * m
+            driver.mass_kg = m
         demand = list(cmd.demand_bar)
         mu = cmd.low_mu
+        if lags is None:
+            fb_start = [static_force(i, p[i], pa[i]) for i in range(4)]
+        else:
+            fb_start = [lag.value for lag in lags]
         # ABS on a slippery patch: the tyre carries at most mu N; once a wheel's brake
         # force reaches that, the modulator cycles its pressure around lock-up.
         if mu > 0.0 and not latched:
-            latched = any(
-                brake_force(p[i], pa[i], gain[i], knee[i]) > mu * static_n[i] for i in range(4)
-            )
+            latched = any(fb_start[i] > mu * static_n[i] for i in range(4))
         if latched:
             for i in range(4):
                 if demand[i] > 0.0:
@@ -158,7 +221,7 @@ def simulate(sc: Scenario, seed: int, duration_s: float | None = None) -> Run:
         step_c = CURVATURE_RATE * DT
         curv += max(-step_c, min(step_c, cmd.curvature - curv))
 
-        fb0 = [brake_force(p[i], pa[i], gain[i], knee[i]) for i in range(4)]
+        fb0 = fb_start
         if mu > 0.0:
             fb0 = [min(fb0[i], mu * static_n[i]) for i in range(4)]
         speed[k], grade[k], kappa[k], f_dl[k], f_ret[k] = v, g, curv, dl, ret
@@ -174,15 +237,37 @@ def simulate(sc: Scenario, seed: int, duration_s: float | None = None) -> Run:
             chamber_step(p[i], demand[i], DT, truck.chamber_tau_s[i], truck.chamber_rate[i])
             for i in range(4)
         ]
-        fb1 = [brake_force(p[i], pa[i], gain[i], knee[i]) for i in range(4)]
+        if lags is None:
+            fb1 = [static_force(i, p[i], pa[i]) for i in range(4)]
+        else:
+            fb1 = [lags[i].update(static_force(i, p[i], pa[i])) for i in range(4)]
         if mu > 0.0:
             fb1 = [min(fb1[i], mu * static_n[i]) for i in range(4)]
         v_next = rk4_speed(body, v, DT, g, ext0, dl - ret - sum(fb1))
+        if cmd.parked:  # the parking brake holds the truck while it stands
+            v_next = 0.0
         x += 0.5 * (v + v_next) * DT
         v = v_next
 
+    load = None
+    if load_after is not None:
+        load = (load_tick, load_after)
     raw = _signals(
-        truck, r_meas, speed, grade, body_acc, pressure, fbrake, dip, f_dl, f_ret, kappa, sc
+        truck,
+        r_meas,
+        speed,
+        grade,
+        body_acc,
+        pressure,
+        fbrake,
+        dip,
+        f_dl,
+        f_ret,
+        kappa,
+        sc,
+        chain=chain,
+        chain_rngs=chain_rngs,
+        load=load,
     )
     raw["EBS_Driver"] = {
         "BrakePedalPosition": meas.scaled_raw(brk_pedal, 0.4, 0, 250),
@@ -193,9 +278,14 @@ def simulate(sc: Scenario, seed: int, duration_s: float | None = None) -> Run:
         "ExhaustBrakeActive": np.zeros(n, dtype=np.int64),
         "ClutchOpen": clutch.astype(np.int64),
     }
-    ticks = T0 + np.arange(n) * DT
-    jitter = r_meas.uniform(-JITTER_S, JITTER_S, size=(len(INPUT_MESSAGES), n))
-    stamps = ticks[None, :] + np.array(OFFSETS_S)[:, None] + jitter
+    frames = None
+    if chain.bus is None:
+        ticks = T0 + np.arange(n) * DT
+        jitter = r_meas.uniform(-JITTER_S, JITTER_S, size=(len(INPUT_MESSAGES), n))
+        stamps = ticks[None, :] + np.array(OFFSETS_S)[:, None] + jitter
+    else:
+        frames = schedule(chain.bus, n, len(INPUT_MESSAGES), T0, DT, chain_rngs["bus"])
+        stamps = frames.stamps
     episodes = tuple(e for e in driver.episodes if e.end_tick >= 0)
     return Run(
         scenario=sc,
@@ -211,6 +301,12 @@ def simulate(sc: Scenario, seed: int, duration_s: float | None = None) -> Run:
         curvature=kappa,
         episodes=episodes,
         raw=raw,
+        chain=chain,
+        application=application,
+        load_tick=load_tick,
+        load_after=load_after,
+        schedule=frames,
+        holdout=holdout,
     )
 
 
@@ -227,24 +323,46 @@ def _signals(
     f_ret: FloatArray,
     kappa: FloatArray,
     sc: Scenario,
+    *,
+    chain: Chain,
+    chain_rngs: dict[str, np.random.Generator],
+    load: tuple[int, Load] | None,
 ) -> dict[str, dict[str, IntArray]]:
     """Wheel speeds and the ECU's view of pressure, slope and torque, as raw values."""
-    loads = normal_loads(
-        truck.body.mass_kg,
-        grade,
-        body_acc,
-        truck.front_share,
-        truck.cg_height_m,
-        truck.wheelbase_m,
-    )
+    mass: float | FloatArray = truck.body.mass_kg
+    share: float | FloatArray = truck.front_share
+    if load is not None:  # the load from its tick on
+        after = np.arange(speed.size) >= load[0]
+        mass = np.where(after, load[1].mass_kg, truck.body.mass_kg)
+        share = np.where(after, load[1].front_share, truck.front_share)
+    loads = normal_loads(mass, grade, body_acc, share, truck.cg_height_m, truck.wheelbase_m)
     rear_drive = 0.5 * (f_dl - f_ret)
     fx = -fbrake + np.stack([np.zeros_like(f_dl), np.zeros_like(f_dl), rear_drive, rear_drive])
     s = slip(fx, loads, np.array(truck.slip_stiffness)) - dip
     ws = wheel_speeds(speed, s, np.array(truck.radius_error), kappa, truck.track_m)
+    if load is not None:  # each tyre's new loaded radius
+        old = 1.0 + np.array(truck.radius_error)
+        new = 1.0 + np.array(load[1].radius_error)
+        ws[:, load[0] :] *= (old / new)[:, None]
+    if chain.wheel_sensor is not None:
+        sensor = chain.wheel_sensor
+        ws = wheelsensor.sense(
+            ws,
+            DT,
+            truck.wheel_radius_m,
+            sensor.rings,
+            sensor.filter_s,
+            sensor.filter_order,
+            sensor.min_speed_mps,
+        )
     ws_raw = meas.wheel_speed_raw(
         ws, truck.wheel_speed_noise_kmh, rng, filter_s=truck.wheel_speed_filter_s, dt=DT
     )
-    p_raw = meas.truncate_pressure_raw(pressure, sc.pressure_step_bar)
+    if chain.pressure is None:
+        p_raw = meas.truncate_pressure_raw(pressure, sc.pressure_step_bar)
+    else:
+        reading = pressuresensor.read(pressure, chain.pressure, DT, chain_rngs["pressure_sensor"])
+        p_raw = pressuresensor.quantize_raw(reading, sc.pressure_step_bar, chain.quantizer)
     slope = slope_signal(
         grade,
         DT,

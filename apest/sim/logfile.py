@@ -1,5 +1,8 @@
 """A run's frames as candump ``-l`` lines, in time order (one 10 ms period at a time).
 
+With a bus model (:mod:`apest.sim.bus`) the lines are those of its schedule: in the
+order of their stamps, lost frames left out, copies logged twice.
+
 >>> from apest.sim.scenarios import load_scenario
 >>> from apest.sim.engine import simulate
 >>> lines = list(log_lines(simulate(load_scenario("single_wheel"), 1, duration_s=0.02)))
@@ -22,8 +25,15 @@ def log_lines(run: Run) -> Iterator[str]:
     """Every frame of the run as a log line (without newline)."""
     packers = [packer(name) for name in INPUT_MESSAGES]
     payloads = [p.pack(run.raw[p.name]) for p in packers]
-    stamps = run.stamps.tolist()
     ids = [p.frame_id for p in packers]
+    if run.schedule is not None:
+        sch = run.schedule
+        for j, k, t in zip(
+            sch.message.tolist(), sch.tick.tolist(), sch.stamp.tolist(), strict=True
+        ):
+            yield format_line(t, CHANNEL, ids[j], payloads[j][k], extended=True)
+        return
+    stamps = run.stamps.tolist()
     for k in range(run.n_ticks):
         for j in range(len(packers)):
             yield format_line(stamps[j][k], CHANNEL, ids[j], payloads[j][k], extended=True)

@@ -14,6 +14,7 @@ engine brake, retarder) plus ABS.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -39,6 +40,13 @@ def draw(rng: np.random.Generator, spec: Spec) -> float:
     """One value of ``spec``: the number itself, or uniform in the range."""
     if isinstance(spec, tuple):
         return float(rng.uniform(spec[0], spec[1]))
+    return float(spec)
+
+
+def draw_log(rng: np.random.Generator, spec: Spec) -> float:
+    """One value of ``spec`` (positive): the number itself, or log-uniform in the range."""
+    if isinstance(spec, tuple):
+        return float(math.exp(rng.uniform(math.log(spec[0]), math.log(spec[1]))))
     return float(spec)
 
 
@@ -96,6 +104,9 @@ class DriverSpec:
     min_brake_speed_kmh: float = 25.0
     modes: tuple[tuple[str, float], ...] = (("all_wheels", 1.0),)
     altered_factor: Spec = (0.55, 0.95)
+    #: how ``ramp_bar_per_s`` is drawn: "linear" (uniform) or "log" (log-uniform: as many
+    #: slow applications as fast ones over a 1-10 bar/s range)
+    ramp_scale: str = "linear"
 
 
 @dataclass(frozen=True)
@@ -121,6 +132,13 @@ class BrakeSpec:
     chamber_rate_bar_per_s: Spec = (12.0, 20.0)
     #: width of the rounded onset (bar); 0 = the plain hinge of eq. 8 linearised
     knee_bar: Spec = 0.0
+    #: width of a smooth knee centred on the application pressure (bar), which is then
+    #: the intercept of the force's linear asymptote (apest.sim.braketorque); 0 = none
+    knee_width_bar: Spec = 0.0
+    #: the smooth knee's shape: "quadratic" (a parabola over the width) or "softplus"
+    knee_shape: str = "quadratic"
+    #: first-order lag of the brake torque behind the chamber pressure (s), 0 = none
+    torque_lag_s: Spec = 0.0
 
 
 @dataclass(frozen=True)
@@ -131,6 +149,94 @@ class MeasurementSpec:
     #: the ECU's first-order pre-filter on wheel speeds (ch. 2.1, 6.3), 0 = none
     wheel_speed_filter_s: Spec = 0.0
     wheel_torque_noise_nm: Spec = 20.0
+
+
+@dataclass(frozen=True)
+class WheelSensorSpec:
+    """The ECU's wheel-speed chain from a toothed wheel (apest.sim.wheelsensor); off at 0 teeth."""
+
+    #: teeth of the tone wheel, one count per truck (rounded); 0 = off
+    teeth: Spec = 0.0
+    #: standard deviation of each tooth edge's position error, in tooth pitches
+    tooth_error: Spec = 0.0
+    #: runout: once-per-revolution angle error amplitude (rad), the relative speed ripple
+    runout: Spec = 0.0
+    #: time constant of each first-order section of the ECU's low-pass filter (s), 0 = none
+    filter_s: Spec = 0.0
+    #: number of identical first-order sections (1-4); delay = filter_order x filter_s
+    filter_order: float = 1.0
+    #: below this speed the ECU reports 0 (km/h)
+    min_speed_kmh: Spec = 0.0
+
+
+@dataclass(frozen=True)
+class PressureSensorSpec:
+    """Each wheel's pressure sensor (apest.sim.pressuresensor); the defaults are a perfect one."""
+
+    #: first-order lag of the sensor (s)
+    lag_s: Spec = 0.0
+    #: transport delay (s)
+    delay_s: Spec = 0.0
+    #: relative gain error, drawn per wheel
+    gain_error: Spec = 0.0
+    #: offset error (bar), drawn per wheel
+    offset_bar: Spec = 0.0
+    #: white noise (bar)
+    noise_bar: Spec = 0.0
+    #: readings below this are sent as 0 (bar): the ECU's zero clamp
+    zero_below_bar: Spec = 0.0
+    #: "floor" (truncate to [scenario] pressure_step_bar, ch. 6.5) or "round" (to the step)
+    quantizer: str = "floor"
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """Frame timing and logging on the CAN bus (apest.sim.bus); the defaults are today's."""
+
+    #: each frame's uniform timing jitter, +- this (s)
+    jitter_s: float = 0.00008
+    #: the first frame's offset in its 10 ms cycle (s), and the spacing of the next ones
+    first_offset_s: float = 0.0002
+    frame_spacing_s: float = 0.0002
+    #: send the frames of each cycle in a random order
+    shuffle: bool = False
+    #: fraction of frames lost, and of frames logged twice (drawn per truck)
+    loss_fraction: Spec = 0.0
+    duplicate_fraction: Spec = 0.0
+    #: how much later a frame's second copy is stamped, at most (s)
+    duplicate_delay_s: float = 0.0001
+    #: the ECU's clock against the logger's (parts per million, drawn per truck)
+    clock_drift_ppm: Spec = 0.0
+
+
+@dataclass(frozen=True)
+class DriftSpec:
+    """One brake's application pressure drifting in time (apest.sim.drift)."""
+
+    #: the drifting wheel: "none", "random" (drawn per truck) or FL, FR, RL, RR
+    wheel: str = "none"
+    #: the drift (bar per hour), drawn per truck
+    rate_bar_per_h: Spec = 0.0
+
+
+@dataclass(frozen=True)
+class LoadChangeSpec:
+    """A stop during which the load changes (apest.sim.loadchange); off at ``at_s = 0``."""
+
+    #: the first brake cycle after this time (s) ends in a stop; 0 = no stop
+    at_s: Spec = 0.0
+    #: how long the truck stands (s); the load changes half-way
+    stand_s: Spec = (40.0, 90.0)
+    #: size of the mass change (kg); its sign is drawn (+ or -), except where the truck
+    #: would end up lighter than ``min_mass_kg``
+    mass_change_kg: Spec = (7000.0, 10000.0)
+    min_mass_kg: float = 12000.0
+    #: change of the front axle's load share
+    front_share_change: Spec = (-0.05, 0.05)
+    #: relative change of a tyre's loaded rolling radius per tonne more on that wheel
+    radius_per_tonne: Spec = (-0.002, -0.001)
+    #: the stopping brake's depth (bar)
+    stop_depth_bar: Spec = (1.0, 1.8)
 
 
 @dataclass(frozen=True)
@@ -147,6 +253,27 @@ class Scenario:
     events: EventMix
     brakes: BrakeSpec
     measurement: MeasurementSpec
+    wheel_sensor: WheelSensorSpec = WheelSensorSpec()
+    pressure_sensor: PressureSensorSpec = PressureSensorSpec()
+    bus: BusSpec = BusSpec()
+    drift: DriftSpec = DriftSpec()
+    load_change: LoadChangeSpec = LoadChangeSpec()
+
+
+#: the TOML tables of a scenario and the dataclass each fills (besides [scenario])
+TABLES: dict[str, type[Any]] = {
+    "vehicle": VehicleSpec,
+    "road": RoadSpec,
+    "driver": DriverSpec,
+    "events": EventMix,
+    "brakes": BrakeSpec,
+    "measurement": MeasurementSpec,
+    "wheel_sensor": WheelSensorSpec,
+    "pressure_sensor": PressureSensorSpec,
+    "bus": BusSpec,
+    "drift": DriftSpec,
+    "load_change": LoadChangeSpec,
+}
 
 
 def builtin_names() -> list[str]:
@@ -206,12 +333,50 @@ def _section(data: dict[str, Any], name: str, cls: type[Any]) -> Any:
 
 
 _SCALAR_KEYS = frozenset(
-    {"clutch_open_probability", "free_curves_per_min", "min_brake_speed_kmh"}
+    {
+        "clutch_open_probability",
+        "free_curves_per_min",
+        "min_brake_speed_kmh",
+        "jitter_s",
+        "first_offset_s",
+        "frame_spacing_s",
+        "duplicate_delay_s",
+        "min_mass_kg",
+    }
     | set(EventMix.__dataclass_fields__)
 )
+#: keys that take one of a few words
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "ramp_scale": ("linear", "log"),
+    "knee_shape": ("quadratic", "softplus"),
+    "quantizer": ("floor", "round"),
+    "wheel": ("none", "random", *WHEELS),
+}
+#: upper bounds of keys that have one
+_AT_MOST: dict[str, float] = {
+    "clutch_open_probability": 1.0,
+    "jitter_s": 0.004,
+    "first_offset_s": 0.009,
+    "frame_spacing_s": 0.002,
+    "duplicate_delay_s": 0.001,
+    "loss_fraction": 0.5,
+    "duplicate_fraction": 0.5,
+}
 
 
 def _field_value(section: str, key: str, value: Any) -> Any:
+    if key in _CHOICES:
+        if value not in _CHOICES[key]:
+            raise ScenarioError(f"[{section}] {key}: {value!r} (known: {', '.join(_CHOICES[key])})")
+        return str(value)
+    if key == "shuffle":
+        if not isinstance(value, bool):
+            raise ScenarioError(f"[{section}] {key}: expected true or false")
+        return value
+    if key == "filter_order":
+        if isinstance(value, bool) or value not in (1, 2, 3, 4):
+            raise ScenarioError(f"[{section}] {key}: expected 1, 2, 3 or 4")
+        return float(value)
     if key == "modes":
         if not isinstance(value, dict) or not value:
             raise ScenarioError(f"[{section}] modes: expected a table of mode = weight")
@@ -226,16 +391,28 @@ def _field_value(section: str, key: str, value: Any) -> Any:
     if key in _SCALAR_KEYS:
         if not isinstance(value, int | float) or isinstance(value, bool) or value < 0:
             raise ScenarioError(f"[{section}] {key}: expected a number >= 0")
-        return float(value)
-    return _spec(section, key, value)
+        return _at_most(section, key, float(value))
+    spec = _spec(section, key, value)
+    if key in _AT_MOST:
+        low = spec[0] if isinstance(spec, tuple) else spec
+        if low < 0:
+            raise ScenarioError(f"[{section}] {key}: expected values >= 0")
+        _at_most(section, key, spec[1] if isinstance(spec, tuple) else spec)
+    return spec
+
+
+def _at_most(section: str, key: str, value: float) -> float:
+    limit = _AT_MOST.get(key)
+    if limit is not None and value > limit:
+        raise ScenarioError(f"[{section}] {key}: at most {limit:g}, got {value:g}")
+    return value
 
 
 def parse_scenario(data: dict[str, Any], *, default_name: str = "custom") -> Scenario:
     """Build a :class:`Scenario` from parsed TOML, checking every key."""
     top = data.get("scenario", {})
-    known = {"scenario", "vehicle", "road", "driver", "events", "brakes", "measurement"}
     for key in data:
-        if key not in known:
+        if key != "scenario" and key not in TABLES:
             raise ScenarioError(f"unknown table [{key}]")
     for key in top:
         if key not in ("name", "description", "duration_s", "pressure_step_bar"):
@@ -246,18 +423,23 @@ def parse_scenario(data: dict[str, Any], *, default_name: str = "custom") -> Sce
         raise ScenarioError("[scenario] duration_s must be > 0")
     if not 0.001 <= step <= 1.0:
         raise ScenarioError("[scenario] pressure_step_bar must be in [0.001, 1]")
-    events: EventMix = _section(data, "events", EventMix)
-    if sum(events.weights()) <= 0:
+    tables = {name: _section(data, name, cls) for name, cls in TABLES.items()}
+    if sum(tables["events"].weights()) <= 0:
         raise ScenarioError("[events] at least one weight must be > 0")
+    brakes: BrakeSpec = tables["brakes"]
+    if brakes.knee_bar != 0.0 and brakes.knee_width_bar != 0.0:
+        raise ScenarioError("[brakes] knee_bar and knee_width_bar: give one of them, not both")
+    ws: WheelSensorSpec = tables["wheel_sensor"]
+    teeth = ws.teeth if isinstance(ws.teeth, tuple) else (ws.teeth, ws.teeth)
+    if teeth != (0.0, 0.0) and not (teeth[0] >= 8.0 and teeth[1] <= 500.0):
+        raise ScenarioError("[wheel_sensor] teeth: expected 0 (off) or 8 to 500")
+    ramp = tables["driver"].ramp_bar_per_s
+    if tables["driver"].ramp_scale == "log" and (ramp[0] if isinstance(ramp, tuple) else ramp) <= 0:
+        raise ScenarioError("[driver] ramp_bar_per_s: a log scale needs values > 0")
     return Scenario(
         name=str(top.get("name", default_name)),
         description=str(top.get("description", "")),
         duration_s=duration,
         pressure_step_bar=step,
-        vehicle=_section(data, "vehicle", VehicleSpec),
-        road=_section(data, "road", RoadSpec),
-        driver=_section(data, "driver", DriverSpec),
-        events=events,
-        brakes=_section(data, "brakes", BrakeSpec),
-        measurement=_section(data, "measurement", MeasurementSpec),
+        **tables,
     )

@@ -11,6 +11,12 @@ Each accepted observation of a wheel is classified by where it falls in the trut
 The delay of a good observation is its ``t`` (the point of deviation) minus the true
 onset, when the chamber pressure crossed the application pressure.
 
+A drifting brake's truth is a function of time (:func:`truth_at`, from the truth's
+``application_pressure_track``). :func:`in_force_error` compares the estimate *in
+force* (each observation's ``estimate_bar`` holds until the next observation) with
+the truth at that time, on a 1 s grid over a window; :func:`score_run` does so over
+the last third of the run (``WheelScore.late_error``).
+
 >>> truth = {"wheels": {"FL": {"application_pressure_bar": 0.4}},
 ...          "events": [{"t_start": 10.0, "t_end": 14.0, "wheels": ["FL"],
 ...                      "must_reject": False, "onset_t": {"FL": 10.5}}]}
@@ -23,6 +29,8 @@ onset, when the chamber pressure crossed the application pressure.
 
 from __future__ import annotations
 
+import bisect
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
@@ -30,6 +38,10 @@ from typing import Any
 TOLERANCE_BAR = 0.05
 #: an observation this close after an event's end still belongs to it (s)
 EVENT_SLACK_S = 0.5
+#: the grid on which the estimate in force is compared with the truth (s)
+IN_FORCE_STEP_S = 1.0
+#: the simulator's logs start here (apest.sim.engine.T0)
+LOG_START = 1_700_000_000.0
 
 
 @dataclass
@@ -46,6 +58,10 @@ class WheelScore:
     delays: list[float] = field(default_factory=list)
     #: accepted observations after which the estimate got and stayed within tolerance
     events_to_tolerance: int | None = None
+    #: mean abs error of the estimate in force over the run's last third (None: none
+    #: in force), and the fraction of that third with an estimate in force
+    late_error: float | None = None
+    late_coverage: float = 0.0
 
     @property
     def abs_error(self) -> float | None:
@@ -82,6 +98,60 @@ def _onset(truth: dict[str, Any], wheel: str, t: float) -> float | None:
     return None
 
 
+def truth_at(truth: dict[str, Any], wheel: str, t: float) -> float:
+    """The wheel's true application pressure at log time ``t`` (a drift track, or a constant).
+
+    >>> tr = {"wheels": {"RL": {"application_pressure_bar": 0.5,
+    ...                         "application_pressure_track": [[0.0, 0.4], [3600.0, 0.5]]}}}
+    >>> truth_at(tr, "RL", 1800.0), truth_at(tr, "RL", -5.0), truth_at(tr, "RL", 4000.0)
+    (0.45, 0.4, 0.5)
+    """
+    w = truth["wheels"][wheel]
+    track = w.get("application_pressure_track")
+    if not track:
+        return float(w["application_pressure_bar"])
+    times = [float(x[0]) for x in track]
+    i = bisect.bisect_right(times, t)
+    if i == 0:
+        return float(track[0][1])
+    if i == len(track):
+        return float(track[-1][1])
+    (t0, v0), (t1, v1) = track[i - 1], track[i]
+    return float(v0) + (float(v1) - float(v0)) * (t - float(t0)) / (float(t1) - float(t0))
+
+
+def in_force_error(
+    truth: dict[str, Any],
+    wheel: str,
+    report_wheel: dict[str, Any],
+    t_from: float,
+    t_to: float,
+    step_s: float = IN_FORCE_STEP_S,
+) -> tuple[float | None, float]:
+    """Mean abs error of the estimate in force against the truth then, over a window.
+
+    Returns the mean over the grid points of ``[t_from, t_to]`` that have an estimate
+    in force (None if none has), and the fraction of the grid points that have one.
+    """
+    obs = [
+        (float(o["t"]), float(o["estimate_bar"]))
+        for o in report_wheel.get("observations", [])
+        if o.get("estimate_bar") is not None
+    ]
+    obs.sort()
+    times = [t for t, _ in obs]
+    n = max(1, math.floor((t_to - t_from) / step_s) + 1)
+    errors = []
+    for k in range(n):
+        t = t_from + k * step_s
+        i = bisect.bisect_right(times, t)
+        if i:
+            errors.append(abs(obs[i - 1][1] - truth_at(truth, wheel, t)))
+    if not errors:
+        return None, 0.0
+    return math.fsum(errors) / len(errors), len(errors) / n
+
+
 def events_to_tolerance(estimates: list[float], truth_bar: float, tol: float) -> int | None:
     """Smallest n such that the estimate after observation n and all later ones is in tol."""
     n: int | None = None
@@ -112,6 +182,11 @@ def score_wheel(
                 score.delays.append(float(o["t"]) - onset)
     after = [float(o["estimate_bar"]) for o in obs if o.get("estimate_bar") is not None]
     score.events_to_tolerance = events_to_tolerance(after, truth_bar, tol)
+    duration = truth.get("duration_s")
+    if duration is not None:
+        end = LOG_START + float(duration)
+        window = (end - float(duration) / 3.0, end)
+        score.late_error, score.late_coverage = in_force_error(truth, wheel, report_wheel, *window)
     return score
 
 

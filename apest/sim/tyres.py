@@ -34,14 +34,17 @@ MAX_SLIP = 0.3
 
 
 def normal_loads(
-    mass_kg: float,
+    mass_kg: float | FloatArray,
     grade_pct: FloatArray,
     accel: FloatArray,
-    front_share: float,
+    front_share: float | FloatArray,
     cg_height_m: float,
     wheelbase_m: float,
 ) -> FloatArray:
-    """Normal load per wheel (N), with the longitudinal load transfer ``m a h / L``."""
+    """Normal load per wheel (N), with the longitudinal load transfer ``m a h / L``.
+
+    ``mass_kg`` and ``front_share`` may be arrays over the samples (a load change).
+    """
     cos_a = 1.0 / np.sqrt(1.0 + (grade_pct / 100.0) ** 2)
     weight = mass_kg * G * cos_a
     transfer = mass_kg * accel * cg_height_m / wheelbase_m
