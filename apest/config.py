@@ -46,10 +46,47 @@ class ConfigError(ValueError):
     """A configuration problem; the message names the key and the value."""
 
 
+#: onto apest's units (km/h, bar): the factor per unit name, as DBCs spell it (matched
+#: without case and spaces; docs/vehicles.md)
+SPEED_UNITS: dict[str, float] = {
+    "km/h": 1.0,
+    "kph": 1.0,
+    "kmh": 1.0,
+    "km/hr": 1.0,
+    "kmph": 1.0,
+    "m/s": 3.6,
+    "mps": 3.6,
+    "mph": 1.609344,
+    "mi/h": 1.609344,
+}
+PRESSURE_UNITS: dict[str, float] = {
+    "bar": 1.0,
+    "mbar": 0.001,
+    "hpa": 0.001,
+    "kpa": 0.01,
+    "mpa": 10.0,
+    "pa": 1e-5,
+    "psi": 0.06894757293168361,  # 6894.757293168361 Pa
+}
+
+
+def unit_factor(kind: Literal["speed", "pressure"], unit: str) -> float | None:
+    """The factor onto km/h (``speed``) or bar (``pressure``); None for an unknown unit.
+
+    >>> unit_factor("pressure", "kPa"), unit_factor("speed", "M/S"), unit_factor("speed", "rpm")
+    (0.01, 3.6, None)
+    """
+    table = SPEED_UNITS if kind == "speed" else PRESSURE_UNITS
+    return table.get(unit.replace(" ", "").lower())
+
+
 @dataclass(frozen=True, slots=True)
 class CanConfig:
-    dbc: str = ""  # "" = the built-in dbc/apest.dbc
+    dbc: tuple[str, ...] = ()  # () = the built-in dbc/apest.dbc; several: messages merged
     match: Literal["id", "pgn"] = "id"
+    #: "no value" rules: "auto" = J1939 codes for J1939 DBCs (declared, or every id 29-bit),
+    #: the DBC's own value tables and ranges for the others
+    semantics: Literal["auto", "j1939", "dbc"] = "auto"
     source_address: int = -1
     output_priority: int = 6
     output_source_address: int = 0x80
@@ -63,6 +100,8 @@ class WheelConfig:
     axle: int
     side: Literal["left", "right"]
     driven: bool = False
+    speed_unit: str = ""  # "" = the DBC's unit
+    pressure_unit: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,10 +190,17 @@ class Config:
     base_dir: Path = DATA_DIR
 
     def dbc_path(self) -> Path:
-        """The input DBC: relative to the config file's folder, then apest's data."""
+        """The (first) input DBC: relative to the config file's folder, then apest's data."""
+        return self.dbc_paths()[0]
+
+    def dbc_paths(self) -> tuple[Path, ...]:
+        """Every input DBC, resolved as :meth:`dbc_path` resolves one."""
         if not self.can.dbc:
-            return BUILTIN_DBC
-        p = Path(self.can.dbc)
+            return (BUILTIN_DBC,)
+        return tuple(self._resolve(name) for name in self.can.dbc)
+
+    def _resolve(self, name: str) -> Path:
+        p = Path(name)
         if p.is_absolute():
             return p
         for base in (self.base_dir, DATA_DIR, Path.cwd()):
@@ -387,6 +433,8 @@ def _validate(cfg: Config) -> None:
         "must be > 0",
     )
     c = cfg.can
+    for name in c.dbc:
+        _check(bool(name.strip()), "can.dbc", list(c.dbc), "each entry must name a file")
     _check(
         -1 <= c.source_address <= 253,
         "can.source_address",
@@ -443,6 +491,17 @@ def _validate(cfg: Config) -> None:
             wc.axle,
             "must be >= 1 (axles numbered from the front)",
         )
+        units: tuple[tuple[Literal["speed", "pressure"], str, dict[str, float]], ...] = (
+            ("speed", wc.speed_unit, SPEED_UNITS),
+            ("pressure", wc.pressure_unit, PRESSURE_UNITS),
+        )
+        for kind, unit, table in units:
+            _check(
+                not unit or unit_factor(kind, unit) is not None,
+                f"wheels.{w}.{kind}_unit",
+                unit,
+                f"unknown {kind} unit (known: {', '.join(table)})",
+            )
 
 
 def _check_profile(value: Any, key: str | None) -> str:
@@ -464,6 +523,9 @@ def _apply(cfg: Config, doc: dict[str, Any], source: str, base_dir: Path) -> Con
         if isinstance(est, dict):
             est = {k: v for k, v in est.items() if k != "profile"}  # chosen before the layers
         changes["estimator"] = _overlay(cfg.estimator, est, "estimator")
+    can = doc.get("can")
+    if isinstance(can, dict) and isinstance(can.get("dbc"), str):  # one file, or "" = built-in
+        doc["can"] = dict(can, dbc=[can["dbc"]] if can["dbc"] else [])
     for section in ("can", "output", "daemon"):
         if section in doc:
             changes[section] = _overlay(getattr(cfg, section), doc.pop(section), section)

@@ -44,7 +44,7 @@ class Engine:
         self.decoder = InputDecoder(config, self.store.index)
         wheels = [w.name for w in config.estimator.wheels]
         self.encoder = OutputEncoder(config, wheels)
-        clash = set(self.encoder.output_ids) & set(self.decoder.input_ids)
+        clash = set(self.encoder.output_ids) & set(self.decoder.extended_ids)  # outputs: 29-bit
         if clash:
             ids = ", ".join(f"0x{i:08X}" for i in sorted(clash))
             raise ConfigError(f"apest would transmit on ids it reads: {ids}; change can.output_*")
@@ -61,9 +61,10 @@ class Engine:
         self.overruns = 0
         self.bus_errors = 0
 
-    def on_frame(self, can_id: int, data: bytes, t: float) -> str | None:
-        """Decode one received frame into the signal store; return its problem or None."""
-        return self.decoder.decode(can_id, data, t, self.store.values, self.store.times)
+    def on_frame(self, can_id: int, data: bytes, t: float, extended: bool = True) -> str | None:
+        """Decode one received frame (an 11-bit id if not ``extended``) into the signal
+        store; return its problem or None."""
+        return self.decoder.decode(can_id, data, t, self.store.values, self.store.times, extended)
 
     def tick(self, t: float) -> tuple[list[EventResult], list[Published]]:
         if self.t_start is None:

@@ -118,12 +118,15 @@ def test_bug_negative_signed_values_decode_as_no_value(
     assert dec.counters.missing_values == 0
 
 
-def test_big_endian_signals_rejected() -> None:
+def test_big_endian_signals_decode_as_cantools_does() -> None:
     db = cantools.database.load_string(
         'VERSION ""\nBU_: A\nBO_ 2566852619 M: 8 A\n SG_ S : 7|16@0+ (1,0) [0|100] "" A\n'
     )
-    with pytest.raises(ConfigError, match="big-endian"):
-        compile_signal(db.messages[0].signals[0])
+    msg = db.messages[0]
+    sig = compile_signal(msg.signals[0], msg)
+    data = bytes([0x00, 0x2A]) + bytes(6)  # Motorola: byte 0 is the high byte
+    assert sig.motorola
+    assert sig.decode(sig.frame_of(data)) == msg.decode(data)["S"] == 42
 
 
 def test_missing_dbc() -> None:

@@ -116,7 +116,9 @@ def test_a_log_of_only_unrelated_traffic(tmp_path: Path) -> None:
         for i in range(3000)
     ]
     code, report, err = _replay(_write(tmp_path, "other.log", lines), tmp_path / "other.json")
-    assert code == 0, err
+    # no wheel-speed frame at all: the config does not fit the log (issue 18): exit 2
+    assert code == 2, err
+    assert err.count("\n") == 1 and "FL speed: " in err and "no frames in 3 000" in err
     assert report["frames"] == 3000
     assert report["decode"]["unknown_id"] == 3000
     assert set(report["never_seen_messages"]) == {
@@ -125,7 +127,6 @@ def test_a_log_of_only_unrelated_traffic(tmp_path: Path) -> None:
         "EBS_Driver",
         "EBS_Vehicle",
     }
-    assert "never seen" in err
     assert all(
         w["estimate_bar"] is None and not w["observations"] for w in report["wheels"].values()
     )

@@ -83,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
             json.dump(report, fh, indent=2)
             fh.write("\n")
         os.replace(tmp, args.json)
+    from apest.io.codec import no_speed_frames
+
+    if (problem := no_speed_frames(report)) is not None:
+        raise UsageError(problem)  # the config does not fit the log: one line, exit 2
     if not args.quiet:
         print(summary_table(report))
         rate = result.frames / result.elapsed_s if result.elapsed_s > 0 else 0.0

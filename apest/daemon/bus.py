@@ -12,7 +12,7 @@ stale in the core by themselves.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,22 +31,36 @@ BusFactory = Callable[[list[dict[str, Any]]], can.BusABC]
 
 
 def input_filters(
-    input_ids: Sequence[int], *, match_pgn: bool, source_address: int = -1
+    input_ids: Sequence[int],
+    *,
+    match_pgn: bool,
+    source_address: int = -1,
+    standard_ids: Collection[int] = (),
 ) -> list[dict[str, Any]]:
     """python-can ``can_filters`` that pass the input frames only.
 
-    By exact 29-bit id, or (``match_pgn``) by J1939 PGN whatever the priority,
-    and the source address only when one is configured.
+    29-bit ids by exact id, or (``match_pgn``) by J1939 PGN whatever the priority,
+    and the source address only when one is configured; the ids named in
+    ``standard_ids`` are 11-bit ids, passed by exact id in the 11-bit space (a
+    29-bit frame with the same number does not pass).
 
     >>> [hex(f["can_mask"]) for f in input_filters([0x18FF100B], match_pgn=True)]
     ['0x3ffff00']
     >>> input_filters([0x18FF100B], match_pgn=False)[0]["can_mask"] == 0x1FFFFFFF
     True
+    >>> input_filters([0x4B0], match_pgn=True, standard_ids=[0x4B0])
+    [{'can_id': 1200, 'can_mask': 2047, 'extended': False}]
     """
     filters: list[dict[str, Any]] = []
-    seen: set[tuple[int, int]] = set()
+    seen: set[tuple[int, int, bool]] = set()
+    std = list(standard_ids)
     for can_id in input_ids:
-        if match_pgn:
+        extended = True
+        if can_id in std:
+            std.remove(can_id)  # a number listed twice is one 11-bit and one 29-bit id
+            extended = False
+            mask, value = 0x7FF, can_id
+        elif match_pgn:
             pgn = j1939_pgn(can_id)
             mask = 0x3FFFF00 if (pgn >> 8) & 0xFF >= 0xF0 else 0x3FF0000
             value = pgn << 8
@@ -55,9 +69,9 @@ def input_filters(
                 value |= source_address
         else:
             mask, value = 0x1FFFFFFF, can_id
-        if (value, mask) not in seen:
-            seen.add((value, mask))
-            filters.append({"can_id": value, "can_mask": mask, "extended": True})
+        if (value, mask, extended) not in seen:
+            seen.add((value, mask, extended))
+            filters.append({"can_id": value, "can_mask": mask, "extended": extended})
     return filters
 
 

@@ -128,6 +128,7 @@ class Daemon:
             dec.input_ids,
             match_pgn=dec.match_pgn,
             source_address=dec.source_address,
+            standard_ids=dec.standard_ids,
         )
         # apest's own output ids too: another sender on them is detected (our own
         # frames are not received back)
@@ -346,7 +347,6 @@ class Daemon:
         """
         engine = self.engine
         on_frame = engine.on_frame
-        counters = engine.decoder.counters
         cache = self._anchor_len
         half = 0.5 * self.config.estimator.dt
         offset = self.options.lock_offset_s
@@ -358,15 +358,13 @@ class Daemon:
             if extended and can_id in own:  # another sender on our output ids
                 self._foreign(can_id, ta)
                 continue
-            if not extended:
-                counters.unknown_id += 1
-                continue
-            need = cache.get(can_id)
+            key = can_id if extended else ~can_id  # 11-bit and 29-bit ids apart
+            need = cache.get(key)
             if need is None:
-                m = engine.decoder.lookup(can_id)
+                m = engine.decoder.lookup(can_id, extended)
                 need = m.length if m is not None and m.name == self._anchor_msg else -1
                 if len(cache) < 1024:
-                    cache[can_id] = need
+                    cache[key] = need
             if need >= 0 and len(data) >= need:  # a well-formed wheel-speed frame
                 if ta - prev > half:
                     t_missed = min(prev + offset, ta)
@@ -375,7 +373,7 @@ class Daemon:
                         self.catchup_ticks += 1
                 prev = ta
                 sched.anchor(ta)
-            on_frame(can_id, data, ta)
+            on_frame(can_id, data, ta, extended)
         engine.overruns = sched.overruns
         if prev != -math.inf:
             self._last_anchor = prev

@@ -47,8 +47,8 @@ from apest.config import Config
 from apest.core.event import EventResult
 from apest.engine import Engine
 from apest.io.bulkcandump import CHUNK_BYTES, Chunk, iter_chunks
-from apest.io.bulkdecode import decode_array, supported
-from apest.io.codec import MessageDecoder
+from apest.io.bulkdecode import decode_message, supported
+from apest.io.codec import EFF_FLAG, MessageDecoder
 from apest.io.frames import Frame, format_line
 from apest.io.logformats import BadLine, detect_format, iter_log
 from apest.io.logformats.textio import decompressed_size
@@ -65,12 +65,7 @@ _COUNTERS = ("decoded", "unknown_id", "short_dlc", "out_of_range", "missing_valu
 
 def _decoders(engine: Engine) -> list[MessageDecoder]:
     """The input messages, as the engine's decoder knows them."""
-    seen: dict[int, MessageDecoder] = {}
-    for can_id in engine.decoder.input_ids:
-        dec = engine.decoder.lookup(can_id)
-        if dec is not None:
-            seen[id(dec)] = dec
-    return list(seen.values())
+    return engine.decoder.messages
 
 
 @dataclass
@@ -174,30 +169,29 @@ class _Filler:
         self.seen = [0] * len(self.messages)
 
     def _message_of(self, chunk: Chunk) -> NDArray[np.int64]:
-        """Index into :attr:`messages` of each frame; -1 for unknown ids and 11-bit frames.
+        """Index into :attr:`messages` of each frame; -1 for unknown ids.
 
-        Ids met before are mapped by bisection in a sorted table; only new ones go
-        through the decoder's lookup (PGN and source-address rules included).
+        Ids met before (11-bit and 29-bit apart: :func:`~apest.io.codec.frame_key`) are
+        mapped by bisection in a sorted table; only new ones go through the decoder's
+        lookup (PGN and source-address rules included).
         """
-        out = np.full(len(chunk), -1, dtype=np.int64)
-        where = np.flatnonzero(chunk.extended)
-        ids = chunk.can_id[where]
-        pos = np.searchsorted(self._ids, ids)
-        if not (pos < len(self._ids)).all() or not (self._ids[pos] == ids).all():
-            for can_id in np.unique(ids).tolist():
-                self._index_of(can_id)
+        keys = chunk.can_id | np.where(chunk.extended, EFF_FLAG, 0)
+        pos = np.searchsorted(self._ids, keys)
+        if not (pos < len(self._ids)).all() or not (self._ids[pos] == keys).all():
+            for key in np.unique(keys).tolist():
+                self._index_of(key)
             self._ids = np.array(sorted(self._known), dtype=np.int64)
             self._table = np.array([self._known[i] for i in self._ids.tolist()], dtype=np.int64)
-            pos = np.searchsorted(self._ids, ids)
-        out[where] = self._table[pos]
+            pos = np.searchsorted(self._ids, keys)
+        out: NDArray[np.int64] = self._table[pos] if len(keys) else np.zeros(0, dtype=np.int64)
         return out
 
-    def _index_of(self, can_id: int) -> int:
-        """The message an extended id decodes as (its index), or -1; cached per id."""
-        m = self._known.get(can_id)
+    def _index_of(self, key: int) -> int:
+        """The message a frame key decodes as (its index), or -1; cached per key."""
+        m = self._known.get(key)
         if m is None:
-            dec = self.decoder.lookup(can_id)
-            m = self._known[can_id] = -1 if dec is None else self._index[id(dec)]
+            dec = self.decoder.lookup(key & ~EFF_FLAG, bool(key & EFF_FLAG))
+            m = self._known[key] = -1 if dec is None else self._index[id(dec)]
         return m
 
     def fill(
@@ -229,26 +223,32 @@ class _Filler:
             rows = np.flatnonzero((msg == m) & ~short)
             if not len(rows):
                 continue
-            filled[[col for col, _ in dec.targets]] = True
             oor_any = np.zeros(len(rows), dtype=np.bool_)
             missing = np.zeros(len(rows), dtype=np.int64)
             frames = chunk.payload[rows]
             ft = chunk.t[rows]
             # per tick, how many frames of m come before it: 0 keeps the value held
-            pick = np.searchsorted(rows, b, side="left")
-            held_t = np.empty(len(rows) + 1)
-            held_t[1:] = ft
-            held_v = np.empty(len(rows) + 1)
-            for col, sig in dec.targets:
-                v, oor = decode_array(sig, frames)
-                oor_any |= oor
-                missing += np.isnan(v) & ~oor
+            pick_all = np.searchsorted(rows, b, side="left")
+            for col, _sig, sub, v, oor in decode_message(dec, frames):
+                if sub is None:
+                    pick, tt = pick_all, ft
+                    oor_any |= oor
+                    missing += np.isnan(v) & ~oor
+                else:  # a multiplexed signal: only the frames that carry it
+                    if not len(sub):
+                        continue
+                    pick, tt = np.searchsorted(rows[sub], b, side="left"), ft[sub]
+                    oor_any[sub] |= oor
+                    missing[sub] += np.isnan(v) & ~oor
+                filled[col] = True
+                held_v = np.empty(len(v) + 1)
+                held_t = np.empty(len(v) + 1)
                 held_v[0], held_v[1:] = self.values[col], v
-                held_t[0] = self.times[col]
+                held_t[0], held_t[1:] = self.times[col], tt
                 np.take(held_v, pick, out=vals[col])
                 np.take(held_t, pick, out=times[col])
                 self.values[col] = v[-1]
-                self.times[col] = ft[-1]
+                self.times[col] = tt[-1]
             n_oor = int(np.count_nonzero(oor_any))
             totals += (len(rows) - n_oor, 0, 0, n_oor, int(missing.sum()))
             if flags is not None:
@@ -319,8 +319,9 @@ def chunks_of(
 
 
 def engine_supported(engine: Engine) -> bool:
-    """True if the array rules take every input signal the engine decodes (fields <= 63 bits)."""
-    return all(supported(s) for d in _decoders(engine) for _, s in d.targets)
+    """True if the array rules take every input signal the engine decodes (classic frames;
+    a CAN FD message longer than 8 bytes needs the streaming replay)."""
+    return all(d.length <= 8 and supported(s) for d in _decoders(engine) for _, s in d.targets)
 
 
 @dataclass
@@ -348,7 +349,7 @@ def replay_with(
     """Replay a log through a given engine (fresh, or with a restored learned state)."""
     path = log_file(path)
     if not engine_supported(engine):
-        raise ValueError("an input signal is wider than 63 bits: use the streaming replay_log")
+        raise ValueError("an input message is longer than 8 bytes: use the streaming replay_log")
     config = engine.config
     dt = config.estimator.dt
     sched = _Schedule(dt, math.ceil(config.estimator.stale_after_s / dt) + 1)
@@ -446,6 +447,7 @@ def replay_with(
     result.ticks = sched.k
     result.elapsed_s = time.perf_counter() - t0
     result.report = build_report(path, config, engine, result)
+    result.report["inputs"] = engine.decoder.role_report()
     span = (lo, hi) if result.frames else None
     return FastRun(result, engine, span, spent)
 

@@ -129,10 +129,7 @@ def replay_log(
             t, can_id, data = item.t, item.can_id, item.data  # type: ignore[union-attr]
             for at in clock.ticks_before(t):
                 run_tick(at)
-            if item.extended:  # type: ignore[union-attr]
-                on_frame(can_id, data, t)
-            else:
-                engine.decoder.counters.unknown_id += 1
+            on_frame(can_id, data, t, item.extended)  # type: ignore[union-attr]
             result.frames += 1
             if not n_items & 0x3FFF:
                 bar.update(n_items)
@@ -145,6 +142,7 @@ def replay_log(
     result.ticks = clock.k
     result.elapsed_s = time.perf_counter() - t0
     result.report = build_report(path, config, engine, result)
+    result.report["inputs"] = engine.decoder.role_report()
     if tracer is not None:
         result.trace = tracer.arrays()
     return result
