@@ -32,6 +32,7 @@ COMMANDS: tuple[str, ...] = (
     "apest.cli.demo",
     "apest.cli.fleet",
     "apest.cli.report",
+    "apest.cli.inspect",
 )
 
 #: thread-pool sizes of the numerical libraries, set before numpy loads (docs/performance.md)
