@@ -20,39 +20,11 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 from apest.io.frames import Frame
-from apest.io.logformats.records import (
-    CAN_FD,
-    ERROR_FRAME,
-    REMOTE,
-    BadLine,
-    bad,
-    classic_frame,
-)
+from apest.io.logformats.records import BadLine, bad
+from apest.io.logformats.resilient import channel_number, from_message
 from apest.io.logformats.textio import compression, open_binary
-
-
-def from_message(recno: int, msg: Any) -> Frame | BadLine:
-    """A python-can :class:`can.Message` as a frame or a bad record."""
-    text = f"{msg.arbitration_id:#x} {bytes(msg.data).hex()}"
-    if msg.is_error_frame:
-        return bad(recno, text, ERROR_FRAME)
-    if msg.is_remote_frame:
-        return bad(recno, text, REMOTE)
-    if msg.is_fd:
-        return bad(recno, text, CAN_FD)
-    channel = str(msg.channel + 1) if isinstance(msg.channel, int) else str(msg.channel or "")
-    return classic_frame(
-        recno,
-        text,
-        float(msg.timestamp),
-        channel,
-        msg.arbitration_id,
-        bool(msg.is_extended_id),
-        bytes(msg.data),
-    )
 
 
 def read(path: Path) -> Iterator[Frame | BadLine]:
@@ -65,7 +37,8 @@ def read(path: Path) -> Iterator[Frame | BadLine]:
             reader = can.BLFReader(fh)
             for msg in reader:
                 recno += 1
-                yield from_message(recno, msg)
+                text = f"{msg.arbitration_id:#x} {bytes(msg.data).hex()}"
+                yield from_message(recno, text, msg, channel_number(msg.channel))
         except Exception as exc:  # python-can's parser raises many kinds on damaged files
             yield bad(recno + 1, "", f"damaged BLF file after {recno} records: {exc!r}")
             return
