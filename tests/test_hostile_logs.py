@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import logging
 import sqlite3
 import tracemalloc
 from collections.abc import Callable
@@ -125,6 +126,56 @@ def test_a_log_of_only_unrelated_traffic_reads_fine(tmp_path: Path) -> None:
     assert len(frames) == 100 and {f.can_id for f in frames if isinstance(f, Frame)} == {0x0CF00400}
 
 
+# --- around python-can's readers ------------------------------------------------------------
+
+#: a file whose middle frame makes python-can's reader raise, and the frame after it; the
+#: header says something the frame after needs (decimal, the start time)
+RAISING = {
+    "asc": (
+        "base dec  timestamps absolute\n"
+        "   0.100000 1  291  Rx   d 1 ZZ\n"
+        "   0.200000 1  291  Rx   d 1 255\n",
+        (0.2, 0x123, b"\xff"),
+    ),
+    "trc": (
+        ";$FILEVERSION=2.0\n;$STARTTIME=45244.92592592593\n;$COLUMNS=N,O,T,I,d,l,D\n"
+        "      1      1841.000 DT     0300 Rx 2  0A ZZ\n"
+        "      2      1842.000 DT     0300 Rx 2  0A 0B\n",
+        (T0 + 1.842, 0x300, b"\x0a\x0b"),
+    ),
+    "csv": (
+        "timestamp,arbitration_id,extended,remote,error,dlc,data\n"
+        "1.5,0x123,0,0,0,1\n"
+        "2.5,0x123,0,0,0,1,AQ==\n",
+        (2.5, 0x123, b"\x01"),
+    ),
+}
+
+
+@pytest.mark.parametrize("fmt", sorted(RAISING))
+def test_a_line_python_can_raises_on_loses_nothing_after_it(tmp_path: Path, fmt: str) -> None:
+    text, (t, can_id, data) = RAISING[fmt]
+    path = _write(tmp_path, text * 3)  # each raise, three times over
+    items = list(iter_log(path, fmt=fmt))
+    assert len(items) == 3 * len(text.splitlines())
+    raised = [x for x in items if isinstance(x, BadLine) and x.category == "malformed"]
+    assert len(raised) == 3 and all(x.reason.startswith("can.") for x in raised)
+    frames = [x for x in items if isinstance(x, Frame)]
+    assert [(f.can_id, f.data) for f in frames] == [(can_id, data)] * 3
+    assert [f.t for f in frames] == pytest.approx([t] * 3)
+
+
+def test_python_can_warnings_about_single_lines_stay_out_of_the_log(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # python-can logs a warning for each TRC line it cannot split into its columns
+    path = _write(tmp_path, ";$FILEVERSION=1.1\n" + "   1)  1841.0  Rx  0300  2  0A\n" * 50)
+    with caplog.at_level(logging.DEBUG):
+        items = list(iter_log(path, fmt="trc"))
+    assert sum(1 for x in items if isinstance(x, BadLine) and x.category == "malformed") == 50
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
 # --- constant memory -------------------------------------------------------------------------
 
 N = 12_000  # frames in the 1x file; the 4x file has four times as many
@@ -178,6 +229,16 @@ def _sqlite(path: Path, n: int) -> None:
     db.close()
 
 
+def _asc_skipped(path: Path, n: int) -> None:
+    # lines python-can skips, and not one frame: their answers must not pile up
+    with open(path, "w") as fh:
+        fh.write("base hex  timestamps absolute\n")
+        for i in range(n):
+            fh.write(
+                f"// comment {i}\n   {i}.000000 1  Statistic: D {i} R 0 XD 0 XR 0 E 0 O 0 B 0.10%\n"
+            )
+
+
 def _candump_gz(path: Path, n: int) -> None:
     plain = path.with_suffix(".plain")
     _candump(plain, n)
@@ -190,6 +251,7 @@ WRITERS: dict[str, Callable[[Path, int], None]] = {
     "candump.gz": _candump_gz,
     "candump-screen-delta": _screen_delta,
     "asc": _with_writer(can.ASCWriter),
+    "asc, skipped lines": _asc_skipped,
     "blf": _with_writer(can.BLFWriter),
     "trc": _with_writer(can.TRCWriter),
     "csv": _with_writer(can.CSVWriter),

@@ -344,6 +344,11 @@ TRC_V1 = {
     "   1)      1841.0  Rx  0300  2  0A 0B\n   2)      1842.0  Error  0008  4  00 19 08 08\n"
     "   3)      1843.0  Warng  FFFFFFFF  4  00 00 00 04  BUSLIGHT\n"
     "   4)      1844.0  Rx  0100  3  RTR\n   5)      1845.0  Tx  18FF100B  1  0C\n",
+    "1.2": ";$FILEVERSION=1.2\n;$STARTTIME=45244.92592592593\n"
+    "   1)      1841.0 1  Rx  0300  2  0A 0B\n"
+    "   2)      1842.0 1  Error  0008  4  00 19 08 08\n"
+    "   3)      1843.0 1  Warng  FFFFFFFF  4  00 00 00 04  BUSLIGHT\n"
+    "   4)      1844.0 2  Rx  0100  3  RTR\n   5)      1845.0 2  Tx  18FF100B  1  0C\n",
     "1.3": ";$FILEVERSION=1.3\n;$STARTTIME=45244.92592592593\n"
     "   1)      1841.0 1  Rx  0300 -  2  0A 0B\n"
     "   2)      1842.0 1  Error  0008 -  4  00 19 08 08\n"
@@ -367,10 +372,11 @@ def test_trc_versions(tmp_path: Path, version: str) -> None:
     items = list(iter_log(path))
     frames = _frames(items)
     start = 0.0 if version == "1.0" else T0
-    assert [(f.t - start, f.can_id, f.extended, f.data) for f in frames] == [
-        (pytest.approx(1.841), 0x300, False, b"\x0a\x0b"),
-        (pytest.approx(1.845), 0x18FF100B, True, b"\x0c"),
+    assert [(f.can_id, f.extended, f.data) for f in frames] == [
+        (0x300, False, b"\x0a\x0b"),
+        (0x18FF100B, True, b"\x0c"),
     ]
+    assert [f.t - start for f in frames] == pytest.approx([1.841, 1.845])
     reasons = [b.reason for b in _bad(items) if b.category != "meta" or "status" in b.reason]
     assert reasons[:3] == [
         "error frame (bus error report, not data)",
@@ -469,3 +475,44 @@ def test_a_perfectly_periodic_delta_log_is_still_delta(tmp_path: Path) -> None:
     assert detect_format(path) == "candump-screen-delta"
     frames = _frames(list(iter_log(path)))
     assert frames[-1].t == pytest.approx(0.2)
+
+
+def test_trc_1_2_and_1_3_keep_their_bus_numbers(tmp_path: Path) -> None:
+    # python-can knows 1.3 (bus, direction, '-') but not 1.2 (no '-')
+    for version in ("1.2", "1.3"):
+        path = tmp_path / f"{version}.trc"
+        path.write_text(TRC_V1[version])
+        assert [f.channel for f in _frames(list(iter_log(path)))] == ["1", "2"]
+
+
+def test_csv_without_column_line_keeps_its_first_frame(tmp_path: Path) -> None:
+    # python-can's CSVReader skips a file's first line unread, whatever it is
+    path = tmp_path / "x.csv"
+    path.write_text("1.5,0x123,0,0,0,1,AQ==\n2.5,0x124,0,0,0,1,Ag==\n")
+    assert len(list(can.CSVReader(path))) == 1
+    frames = _frames(list(iter_log(path, fmt="csv")))
+    assert [(f.t, f.can_id, f.data) for f in frames] == [
+        (1.5, 0x123, b"\x01"),
+        (2.5, 0x124, b"\x02"),
+    ]
+
+
+@pytest.mark.parametrize(
+    "fmt, line, why",
+    [
+        # python-can reads any word where the 'd' stands: here the DLC would be 0xD, the data shift
+        ("asc", "   0.010000 1  123  Rx  _e d 2 01 02", "unknown ASC frame kind '_e'"),
+        # python-can's b64decode drops the '$' and gives two bytes
+        ("csv", "1.5,0x123,0,0,0,2,A$QI=", "bad base64 data"),
+        # python-can takes any flag but '1' as 0: an error frame would pass as data
+        ("csv", "1.5,0x123,0,0,E,2,AQI=", "flags must be 0 or 1"),
+    ],
+)
+def test_fields_python_can_reads_leniently_are_bad_lines(
+    tmp_path: Path, fmt: str, line: str, why: str
+) -> None:
+    path = tmp_path / "x.log"
+    path.write_text(line + "\n")
+    items = list(iter_log(path, fmt=fmt))
+    assert len(items) == 1 and isinstance(items[0], BadLine)
+    assert why in items[0].reason and items[0].category == "malformed"

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import TextIO
 
+import can
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from apest.io.frames import Frame
 from apest.io.logformats import FORMATS, BadLine, iter_log
+from apest.io.logformats.records import bad, meta
+from apest.io.logformats.resilient import Dialect, read_lines
 
 TEXT_FORMATS = ["auto", *(name for name in FORMATS if name not in ("blf", "sqlite"))]
 
@@ -116,3 +121,64 @@ def test_binary_and_compressed_garbage_never_raises(magic: bytes, blob: bytes) -
         path.write_bytes(magic + blob)
         items = list(iter_log(path))
         assert all(isinstance(x, Frame | BadLine) for x in items)
+
+
+class _Scripted(Dialect):
+    """A reader that does what each line tells it: the wrapper must account for every line.
+
+    ``y`` yields a message, ``2`` two, ``s`` skips, ``r`` raises, ``e`` ends the reader,
+    ``h`` is a header line apest answers (a new reader follows), ``p`` changes a setting
+    the next reader needs before it reads the line. ``bad_prelude``: every new reader
+    raises before the file's first line.
+    """
+
+    name = "scripted"
+
+    def __init__(self, bad_prelude: bool) -> None:
+        self.bad_prelude = bad_prelude
+        self.setting = 0
+
+    def open(self, lines: TextIO) -> Iterable[can.Message]:
+        def read() -> Iterator[can.Message]:
+            for line in lines:
+                what = line[0]
+                if what in "y2":
+                    yield can.Message(timestamp=1.0, arbitration_id=1, is_extended_id=False)
+                if what == "2":
+                    yield can.Message(timestamp=2.0, arbitration_id=2, is_extended_id=False)
+                if what == "r":
+                    raise ValueError("told to")
+                if what == "e":
+                    return
+
+        return read()
+
+    def prelude(self) -> list[str]:
+        return ["r\n" if self.bad_prelude else "s\n"]
+
+    def pre(self, lineno: int, line: str) -> str | BadLine:
+        if line[0] == "h":
+            self.restart = True
+            return bad(lineno, line, meta("header"))
+        if line[0] == "p" and self.setting != lineno:
+            self.setting, self.restart = lineno, True
+        return line
+
+
+@settings(max_examples=300, deadline=None)
+@given(script=st.text(alphabet="y2sreh p", max_size=60), bad_prelude=st.booleans())
+def test_every_line_is_answered_once_whatever_the_reader_does(
+    script: str, bad_prelude: bool
+) -> None:
+    lines = [(n, c + "\n") for n, c in enumerate(script, start=1) if c != " "]
+    items = list(read_lines(lines, _Scripted(bad_prelude)))
+    assert len(items) == len(lines)
+    linenos = [x.lineno for x in items if isinstance(x, BadLine)]
+    assert linenos == sorted(set(linenos))
+    if not bad_prelude:
+        frames = [c for _, c in lines if c[0] in "y2"]
+        assert [x.t for x in items if isinstance(x, Frame)] == [1.0] * len(frames)
+        reasons = [x.reason for x in items if isinstance(x, BadLine) and "told" in x.reason]
+        assert reasons == ["scripted: ValueError: told to"] * script.count("r")
+    else:
+        assert not any(isinstance(x, Frame) for x in items)

@@ -1,9 +1,14 @@
-"""python-can CSV logs, as ``can.CSVWriter`` writes them.
+"""python-can CSV logs, as ``can.CSVWriter`` writes them, parsed by :class:`can.CSVReader`.
 
 Columns ``timestamp,arbitration_id,extended,remote,error,dlc,data``: the id is
-hex (``0x18ff100b``), the flags are ``0``/``1``, the data is base64.
-The file names no channel, so frames get channel ``""``. The header line is a
-``meta`` :class:`BadLine`.
+hex (``0x18ff100b``), the flags are ``0``/``1``, the data is base64. python-can
+parses every line (:mod:`apest.io.logformats.resilient`); apest answers the
+column line itself (a ``meta`` :class:`BadLine`, wherever it is: python-can
+would skip a file's first line unread, frame or not, and fail on any later
+one), and checks what python-can reads leniently: flags ``0`` or ``1``, data
+strict base64 that matches the ``dlc`` column. More than 8 bytes is
+CAN FD (the format has no FD flag). The file names no channel, so frames get
+channel ``""``.
 
 >>> lines = [(1, "timestamp,arbitration_id,extended,remote,error,dlc,data\\n"),
 ...          (2, "1.5,0x123,0,0,0,2,AQI=\\n")]
@@ -13,60 +18,56 @@ The file names no channel, so frames get channel ``""``. The header line is a
 
 from __future__ import annotations
 
-import binascii
-from base64 import b64decode
+import re
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, TextIO
 
-from apest.io.frames import Frame, is_hex, parse_seconds
-from apest.io.logformats.records import (
-    CAN_FD,
-    ERROR_FRAME,
-    REMOTE,
-    BadLine,
-    bad,
-    classic_frame,
-    meta,
-)
+from apest.io.frames import Frame
+from apest.io.logformats.records import BadLine, bad, meta
+from apest.io.logformats.resilient import Dialect, from_message, read_lines
 from apest.io.logformats.textio import iter_lines
 
+if TYPE_CHECKING:
+    import can
+
 HEADER = "timestamp,arbitration_id,extended,remote,error,dlc,data"
+_FLAGS = ("0", "1")
+_BASE64 = re.compile(r"(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=)?")
 
 
-def parse_one(lineno: int, line: str) -> Frame | BadLine:
-    """One CSV line as a frame or a bad line."""
-    text = line.strip()
-    if text.lower() == HEADER:
-        return bad(lineno, line, meta("CSV header"))
-    fields = text.split(",")
-    if len(fields) != 7:
-        return bad(lineno, line, f"{len(fields)} fields, expected 7")
-    stamp, ident, extended, remote, error, dlc, payload = fields
-    if not all(flag in ("0", "1") for flag in (extended, remote, error)):
-        return bad(lineno, line, "flags must be 0 or 1")
-    if error == "1":
-        return bad(lineno, line, ERROR_FRAME)
-    if remote == "1":
-        return bad(lineno, line, REMOTE)
-    hex_id = ident[2:] if ident[:2].lower() == "0x" else ident
-    if not is_hex(hex_id):
-        return bad(lineno, line, f"bad id {ident!r}")
-    try:
-        t = parse_seconds(stamp)
-        data = b64decode(payload, validate=True)
-    except (ValueError, binascii.Error) as exc:
-        return bad(lineno, line, str(exc) or "bad base64 data")
-    if len(data) > 8:
-        return bad(lineno, line, CAN_FD)
-    if not (dlc.isascii() and dlc.isdigit()) or int(dlc) != len(data):
-        return bad(lineno, line, f"dlc {dlc!r} does not match {len(data)} data bytes")
-    return classic_frame(lineno, line, t, "", int(hex_id, 16), extended == "1", data)
+class CsvDialect(Dialect):
+    """:class:`can.CSVReader`, given a column line of apest's first; no channel."""
+
+    name = "can.CSVReader"
+
+    def open(self, lines: TextIO) -> Iterable[can.Message]:
+        import can
+
+        return can.CSVReader(lines)
+
+    def prelude(self) -> list[str]:
+        return [HEADER + "\n"]  # the line python-can skips unread
+
+    def pre(self, lineno: int, line: str) -> str | BadLine:
+        if line[:1] in ("t", "T") and line.strip().lower() == HEADER:
+            return bad(lineno, line, meta("CSV header"))
+        return line
+
+    def frame(self, lineno: int, line: str, msg: can.Message) -> Frame | BadLine:
+        # python-can takes any flag but "1" as 0 and drops what is not base64 from the
+        # data (b64decode without validate): a mangled line would give a wrong payload
+        fields = line.split(",")
+        if not all(flag in _FLAGS for flag in fields[2:5]):
+            return bad(lineno, line, "flags must be 0 or 1")
+        if not _BASE64.fullmatch(fields[6].rstrip()):
+            return bad(lineno, line, f"bad base64 data {fields[6].strip()[:20]!r}")
+        return from_message(lineno, line, msg, "")
 
 
 def parse_lines(lines: Iterable[tuple[int, str] | BadLine]) -> Iterator[Frame | BadLine]:
     """Frames and bad lines of numbered CSV lines."""
-    for item in lines:
-        yield item if isinstance(item, BadLine) else parse_one(item[0], item[1])
+    return read_lines(lines, CsvDialect())
 
 
 def read(path: Path) -> Iterator[Frame | BadLine]:

@@ -5,6 +5,13 @@ in storage order through a cursor (constant memory) from a read-only
 connection. A row's number is its :attr:`BadLine.lineno`. The file names no
 channel, so frames get channel ``""``.
 
+This is apest's own reader, not :class:`can.SqliteReader` (python-can 4.6), which
+cannot be wrapped row by row: it opens the file read-write, selects ``*`` (the
+columns in whatever order the table has), turns an integer ``data`` cell into
+that many zero bytes (``bytearray(5)``: a frame that never was; a cell of 10**9
+allocates 1 GB), and ends at the first row it raises on (a text ``data`` cell),
+with no public way to go on at the next row. Reading the rows is one query.
+
 >>> import sqlite3, tempfile, pathlib
 >>> p = pathlib.Path(tempfile.mkdtemp()) / "x.db"
 >>> db = sqlite3.connect(p)
