@@ -1,0 +1,99 @@
+"""A simulated drive on a foreign bus gives the estimates it gives in apest's layout.
+
+The drive (``apest simulate``) is re-encoded onto the coach's buses
+(tests/foreign_layout.py: 11-bit ids, Motorola wheel speeds at 50 Hz, multiplexed
+kPa pressures, value-table flags, two DBCs, unrelated traffic with a 29-bit
+namesake of the pressure id). Against the same drive in apest's layout with the
+same speed samples (every other wheel-speed frame), the estimates agree within
+0.005 bar and every event has the same outcome; the bulk replay gives the
+streaming one's report exactly.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from apest.config import load_config, parse_config
+from apest.replay.bulk import fast_replay_log
+from apest.replay.streaming import replay_log
+
+TOLERANCE_BAR = 0.005
+
+
+def _decimated(src: Path, dst: Path, every: int) -> None:
+    """``src`` with only every ``every``-th wheel-speed frame (apest's layout)."""
+    out, n = [], 0
+    for line in src.read_text().splitlines():
+        if " 18FF100B#" in line:
+            n += 1
+            if (n - 1) % every:
+                continue
+        out.append(line)
+    dst.write_text("\n".join(out) + "\n")
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    import foreign_layout  # tests/ helper
+
+    from apest.sim.output import write_outputs
+
+    tmp = tmp_path_factory.mktemp("foreign")
+    log = tmp / "drive.log"
+    truth = write_outputs("all_wheels_flat", 7, log, tmp / "truth.json", 420.0)
+    _decimated(log, tmp / "drive50.log", 2)
+    foreign_layout.reencode(log, tmp / "coach.log", speed_every=2)
+    return {
+        "tmp": tmp,
+        "truth": truth,
+        "apest50": tmp / "drive50.log",
+        "coach": tmp / "coach.log",
+        "config": parse_config(foreign_layout.config_text()),
+    }
+
+
+def _events(report: dict[str, Any]) -> dict[str, Any]:
+    return {
+        w: (
+            len(r["observations"]),
+            [round(e["t"], 2) for e in r["observations"]],
+            [(round(e["t"], 2), e["reason"]) for e in r["rejected_events"]],
+        )
+        for w, r in report["wheels"].items()
+    }
+
+
+def test_foreign_bus_gives_the_estimates_of_apests_layout(drive: dict[str, Any]) -> None:
+    ref = fast_replay_log(drive["apest50"], load_config()).report
+    ours = fast_replay_log(drive["coach"], drive["config"]).report
+    assert ours["bad_lines"] == 0 and ours["never_seen_messages"] == []
+    dec = ours["decode"]
+    assert dec["unknown_id"] > 0  # unrelated traffic was there, and ignored
+    assert dec["out_of_range"] == 0 and dec["short_dlc"] == 0
+    assert dec["missing_values"] == ref["decode"]["missing_values"]
+    n_obs = 0
+    for w, r in ref["wheels"].items():
+        assert r["estimate_bar"] is not None
+        n_obs += len(r["observations"])
+        assert abs(ours["wheels"][w]["estimate_bar"] - r["estimate_bar"]) <= TOLERANCE_BAR, w
+        assert ours["wheels"][w]["state"] == r["state"]
+    assert n_obs >= 20  # enough events for the comparison to mean something
+    assert _events(ours) == _events(ref)
+    # the estimates are the truth's, too (the decoding did not just agree on garbage)
+    for w, r in ours["wheels"].items():
+        truth = drive["truth"]["wheels"][w]["application_pressure_bar"]
+        assert abs(r["estimate_bar"] - truth) < 0.1, w
+
+
+def test_foreign_bus_bulk_equals_streaming(drive: dict[str, Any]) -> None:
+    short = drive["tmp"] / "coach_short.log"
+    lines = drive["coach"].read_text().splitlines()
+    short.write_text("\n".join(lines[: len(lines) // 4]) + "\n")
+    a = replay_log(short, drive["config"]).report
+    b = fast_replay_log(short, drive["config"]).report
+    assert json.dumps(a) == json.dumps(b)
+    assert sum(len(w["observations"]) for w in a["wheels"].values()) > 0
