@@ -82,7 +82,8 @@ def test_security_exposure_is_low(tmp_path: Path) -> None:
     m = re.search(r"Overall exposure level for apest\.service: ([0-9.]+)", res.stdout)
     if m is None:
         pytest.skip(f"this systemd-analyze has no offline security check: {res.stderr[-200:]}")
-    assert float(m.group(1)) <= 2.0, res.stdout
+    # 1.2 when the unit was written (issue 20): the fault handling added nothing to it
+    assert float(m.group(1)) <= 1.2, res.stdout
 
 
 def test_unit_promises() -> None:

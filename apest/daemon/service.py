@@ -81,8 +81,9 @@ class DaemonOptions:
     status_interval_s: float = 5.0
     #: after the bus opens, listen this long for another sender on apest's output ids
     #: before transmitting (a second apest already publishing is detected before a
-    #: single frame collides)
-    listen_s: float = 1.0
+    #: single frame collides); None: 1.5 periods of the slowest output (1.5 s with the
+    #: 1 Hz status frame)
+    listen_s: float | None = None
 
 
 class Daemon:
@@ -178,6 +179,9 @@ class Daemon:
         self.held_frames = 0
         self._send_after = math.inf  # the listen window: no sending before this time
         self._rng = random.Random()
+        out = self.config.output
+        slowest = 1.0 / min(out.estimate_rate_hz, out.status_rate_hz)
+        self.listen_s = options.listen_s if options.listen_s is not None else 1.5 * slowest
         # health reports: what the last one saw, to report the window since
         self._health = threading.Event()
         self._health_mark: dict[str, Any] = {}
@@ -281,7 +285,7 @@ class Daemon:
     def _became_ready(self) -> None:
         if not self.ready.is_set():
             self.ready.set()
-            self._send_after = self.clock.now() + self.options.listen_s
+            self._send_after = self.clock.now() + self.listen_s
             self.notifier.ready(status_line(self.engine, 0, True))
 
     def _loop(self, stop: threading.Event) -> None:
