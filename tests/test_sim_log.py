@@ -155,3 +155,98 @@ def test_cli_rejects_unknown_scenario(tmp_path: Path) -> None:
     )
     with pytest.raises(UsageError, match="unknown scenario"):
         args.func(args)
+
+
+#: sha256 (first 16 hex digits) of the 60 s log and truth of seed 1 of each scenario that
+#: existed before the realistic chain (issue 17), made by the code of commit 3d240ac: the
+#: chain must leave them byte for byte as they were
+BEFORE_THE_CHAIN = {
+    "all_wheels_flat": ("0b15ca4eaeab756b", "5a10f85e9ebcb446"),
+    "coarse_pressure": ("47bf03d5b59ccbbc", "eba2862e0a75862d"),
+    "hilly_engine_brake": ("51d0c4f837fe4d88", "3110353502be8966"),
+    "no_braking": ("f3b52ae0578fb302", "161fb4e9c2bfea40"),
+    "retarder_abs": ("89896930afed86f0", "3a4c74057a2194a0"),
+    "road_realistic": ("3f415a0d85d3a821", "a549e382a8f132c3"),
+    "single_wheel": ("5edd3b095c6752c4", "5bbb51cca1f45a75"),
+    "test_modes": ("9487a02b4b7ebe6c", "eb34411dc58f0262"),
+}
+
+
+@pytest.mark.parametrize("scenario", sorted(BEFORE_THE_CHAIN))
+def test_older_scenarios_are_unchanged_byte_for_byte(scenario: str, tmp_path: Path) -> None:
+    import hashlib
+
+    log, truth = tmp_path / "x.log", tmp_path / "x.json"
+    write_outputs(scenario, 1, log, truth, 60.0)
+    got = (
+        hashlib.sha256(log.read_bytes()).hexdigest()[:16],
+        hashlib.sha256(truth.read_bytes()).hexdigest()[:16],
+    )
+    assert got == BEFORE_THE_CHAIN[scenario]
+
+
+def test_every_chain_table_at_its_defaults_changes_nothing(tmp_path: Path) -> None:
+    base = (
+        Path(__file__).resolve().parents[1] / "apest/data/scenarios/test_modes.toml"
+    ).read_text()
+    spelled = tmp_path / "test_modes.toml"
+    spelled.write_text(
+        base
+        + """
+[wheel_sensor]
+teeth = 0
+tooth_error = 0
+runout = 0
+filter_s = 0
+filter_order = 1
+min_speed_kmh = 0
+[pressure_sensor]
+lag_s = 0
+delay_s = 0
+gain_error = 0
+offset_bar = 0
+noise_bar = 0
+zero_below_bar = 0
+quantizer = "floor"
+[bus]
+jitter_s = 0.00008
+first_offset_s = 0.0002
+frame_spacing_s = 0.0002
+shuffle = false
+loss_fraction = 0
+duplicate_fraction = 0
+duplicate_delay_s = 0.0001
+clock_drift_ppm = 0
+[drift]
+wheel = "none"
+rate_bar_per_h = 0
+[load_change]
+at_s = 0
+"""
+    )
+    a = [tmp_path / "a.log", tmp_path / "a.json"]
+    b = [tmp_path / "b.log", tmp_path / "b.json"]
+    write_outputs("test_modes", 6, a[0], a[1], 40.0)
+    write_outputs(str(spelled), 6, b[0], b[1], 40.0)
+    assert a[0].read_bytes() == b[0].read_bytes() and a[1].read_bytes() == b[1].read_bytes()
+
+
+def test_cli_holdout_writes_another_truck(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    common = ["simulate", "--scenario", "load_change", "--seed", "2", "--duration", "20"]
+    for name, extra in (("plain", []), ("held", ["--holdout"])):
+        argv = [
+            *common,
+            "--out",
+            str(tmp_path / f"{name}.log"),
+            "--truth",
+            str(tmp_path / f"{name}.json"),
+        ]
+        args = parser.parse_args(argv + extra)
+        assert args.func(args) == 0
+    plain = json.loads((tmp_path / "plain.json").read_text())
+    held = json.loads((tmp_path / "held.json").read_text())
+    assert held["holdout"] is True and "holdout" not in plain
+    assert held["scenario"] == "load_change+holdout"
+    assert held["vehicle"]["mass_kg"] != plain["vehicle"]["mass_kg"]

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from apest.sim.engine import simulate
-from apest.sim.scenarios import ScenarioError, builtin_names, load_scenario
+from apest.sim.scenarios import WHEELS, ScenarioError, builtin_names, load_scenario
 from apest.sim.truth import build_truth
 
 REQUIRED = (
@@ -117,6 +117,17 @@ modes = { one_axle = 1.0 }
         ("[events]\nnormal = 0\n", "at least one weight"),
         ("[nonsense]\n", "unknown table"),
         ("[scenario]\npressure_step_bar = 0\n", "pressure_step_bar"),
+        ("[brakes]\nknee_bar = 0.05\nknee_width_bar = 0.05\n", "not both"),
+        ("[brakes]\nknee_shape = 'cubic'\n", "'cubic' \\(known: quadratic, softplus\\)"),
+        ("[bus]\nshuffle = 1\n", "shuffle: expected true or false"),
+        ("[bus]\nloss_fraction = [0.1, 0.9]\n", "loss_fraction: at most 0.5"),
+        ("[bus]\njitter_s = -1\n", "jitter_s: expected a number >= 0"),
+        ("[pressure_sensor]\nquantizer = 'ceil'\n", "quantizer: 'ceil'"),
+        ("[wheel_sensor]\nfilter_order = 5\n", "1, 2, 3 or 4"),
+        ("[wheel_sensor]\nteeth = 3\n", "teeth: expected 0 \\(off\\) or 8 to 500"),
+        ("[drift]\nwheel = 'XL'\n", "wheel: 'XL'"),
+        ("[driver]\nramp_scale = 'log'\nramp_bar_per_s = [0, 3]\n", "log scale"),
+        ("[load_change]\nspeed = 3\n", "\\[load_change\\] unknown key 'speed'"),
     ],
 )
 def test_bad_scenarios_name_the_problem(tmp_path: Path, text: str, message: str) -> None:
@@ -124,3 +135,37 @@ def test_bad_scenarios_name_the_problem(tmp_path: Path, text: str, message: str)
     path.write_text(text)
     with pytest.raises(ScenarioError, match=message):
         load_scenario(str(path))
+
+
+CHAIN = (
+    "realistic_chain",
+    "drifting_brake",
+    "load_change",
+    "chain_wheel_sensor",
+    "chain_pressure_sensor",
+    "chain_brake_torque",
+    "chain_rates",
+    "chain_bus",
+)
+
+
+@pytest.mark.parametrize("name", CHAIN)
+def test_chain_scenarios_are_shipped_and_brake(name: str) -> None:
+    assert name in builtin_names()
+    sc = load_scenario(name)
+    assert sc.name == name and 600.0 <= sc.duration_s <= 3600.0
+    run = simulate(sc, seed=1, duration_s=300.0)
+    truth = build_truth(run)
+    assert len(truth["events"]) >= 7
+    for e in truth["events"]:
+        assert e["t_start"] < e["t_end"] and not e["must_reject"]
+        assert set(e["onset_t"]) == set(e["wheels"]) == {"FL", "FR", "RL", "RR"}
+        for t in e["onset_t"].values():
+            assert e["t_start"] <= t <= e["t_end"]
+    chamber = [truth["wheels"][w].get("chamber_application_pressure_bar") for w in WHEELS]
+    physical = [run.truck.application_bar[i] for i in range(4)]
+    assert all(0.30 <= p <= 0.60 for p in physical)
+    assert all(
+        c is None or abs(c - p) < 0.12 * 300 / 3600 + 1e-4
+        for c, p in zip(chamber, physical, strict=True)
+    )

@@ -2,6 +2,7 @@
 
 apest simulate --scenario single_wheel --seed 1 --out sw.log --truth sw.json
 apest simulate --scenario my_truck.toml --seed 7 --out x.log --truth x.json --duration 120
+apest simulate --scenario realistic_chain --seed 1 --holdout --out h.log --truth h.json
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", required=True, type=Path, help="candump -l log to write")
     p.add_argument("--truth", required=True, type=Path, help="ground-truth JSON to write")
     p.add_argument("--duration", type=float, default=None, help="seconds (default: scenario's)")
+    p.add_argument(
+        "--holdout",
+        action="store_true",
+        help="a truck no test has seen: the seed's holdout stream and every range of the "
+        "scenario widened (docs/simulator.md)",
+    )
     p.set_defaults(func=run)
 
 
@@ -40,7 +47,9 @@ def run(args: argparse.Namespace) -> int:
     from apest.sim.scenarios import ScenarioError
 
     try:
-        truth = write_outputs(args.scenario, args.seed, args.out, args.truth, args.duration)
+        truth = write_outputs(
+            args.scenario, args.seed, args.out, args.truth, args.duration, holdout=args.holdout
+        )
     except (ScenarioError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     events = truth["events"]

@@ -55,6 +55,8 @@ def knee_force(
     if shape == "softplus":
         s = width_bar / (8.0 * _LN2)
         z = x / s
+        if abs(z) > 40.0:  # within e^-40 of the hinge (and no overflow for a tiny width)
+            return gain_n_per_bar * x if x > 0.0 else 0.0
         soft = z + math.log1p(math.exp(-z)) if z > 0.0 else math.log1p(math.exp(z))
         return gain_n_per_bar * s * soft
     half = 0.5 * width_bar

@@ -358,6 +358,10 @@ def _signals(
     ws_raw = meas.wheel_speed_raw(
         ws, truck.wheel_speed_noise_kmh, rng, filter_s=truck.wheel_speed_filter_s, dt=DT
     )
+    if load is not None or chain.wheel_sensor is not None:
+        # a wheel that stands still gives no edges: exactly 0, not noise around it (the
+        # older scenarios never stop, so they keep their bytes)
+        ws_raw[ws <= 0.0] = 0
     if chain.pressure is None:
         p_raw = meas.truncate_pressure_raw(pressure, sc.pressure_step_bar)
     else:

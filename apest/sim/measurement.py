@@ -79,7 +79,8 @@ def first_order_lowpass(x: FloatArray, tau_s: float, dt: float) -> FloatArray:
 def first_order_rows(x: FloatArray, tau_s: Sequence[float], dt: float) -> FloatArray:
     """:func:`first_order_lowpass` with each row's own time constant (0 = that row as it is).
 
-    Plain Python floats per row: a quarter of the time of stepping all rows as arrays.
+    Plain Python floats, one row at a time: 0.13 s for four rows of 20 minutes at 100 Hz,
+    against 0.46 s stepping the four as one array like :func:`first_order_lowpass`.
     """
     y = np.array(x, dtype=np.float64, copy=True)
     for i, tau in enumerate(tau_s):

@@ -10,9 +10,18 @@ from apest.sim.scenarios import load_scenario
 
 
 def write_outputs(
-    scenario: str, seed: int, out: Path, truth_path: Path, duration: float | None
+    scenario: str,
+    seed: int,
+    out: Path,
+    truth_path: Path,
+    duration: float | None,
+    *,
+    holdout: bool = False,
 ) -> dict[str, Any]:
-    """Simulate and write both files; return the truth. Raises ScenarioError, ValueError."""
+    """Simulate and write both files; return the truth. Raises ScenarioError, ValueError.
+
+    ``holdout`` draws a truck no ordinary seed gives (:mod:`apest.sim.holdout`).
+    """
     from apest.sim.engine import simulate
     from apest.sim.logfile import log_lines
     from apest.sim.truth import build_truth
@@ -22,7 +31,7 @@ def write_outputs(
     if duration is not None and duration <= 0:
         raise ValueError("--duration must be > 0")
     sc = load_scenario(scenario)
-    result = simulate(sc, seed, duration)
+    result = simulate(sc, seed, duration, holdout=holdout)
     truth = build_truth(result)
     out.parent.mkdir(parents=True, exist_ok=True)
     truth_path.parent.mkdir(parents=True, exist_ok=True)
