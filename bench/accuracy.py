@@ -1,11 +1,16 @@
 """Accuracy benchmark: simulated trucks with known application pressures, replayed.
 
 Every scenario of the matrix is simulated with seeds 1..N (``apest.sim``), each log
-replayed with the ``thesis`` and the ``default`` profile, and the reports scored
-against the truth (``apest.sim.score``). Prints one markdown table per scenario and
-writes them to ``--out``.
+replayed with the ``thesis`` and the ``default`` profile (the fast replay that
+``apest replay`` uses, or ``--replay stream``), and the reports scored against the
+truth (``apest.sim.score``). Prints one markdown table per scenario and the issue-17
+targets, and writes them to ``--out``. A replay that raises is counted (it would not
+have exited 0) and named, and the benchmark goes on. ``--holdout`` simulates trucks
+no test has seen (``apest simulate --holdout``).
 
     .venv/bin/python bench/accuracy.py [--seeds 5] [--jobs 2] [--out docs/accuracy.md]
+    .venv/bin/python bench/accuracy.py --scenarios realistic_chain,drifting_brake,load_change \
+        --component-seeds 0 --out /tmp/chain.md [--holdout]
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import statistics
 import sys
 import tempfile
 import time
+import traceback
 from collections import Counter
 from multiprocessing import Pool
 from pathlib import Path
@@ -35,8 +41,31 @@ SCENARIOS = (
     "retarder_abs",
     "road_realistic",
     "no_braking",
+    "realistic_chain",
+    "drifting_brake",
+    "load_change",
+)
+#: each effect of the realistic chain on its own (not in the default matrix: --scenarios)
+CHAIN_EFFECTS = (
+    "chain_wheel_sensor",
+    "chain_pressure_sensor",
+    "chain_brake_torque",
+    "chain_rates",
+    "chain_bus",
 )
 PROFILES = ("thesis", "default")
+#: issue 17's targets for the default profile: (scenario, metric, at most); metrics per
+#: wheel over the seeds: "mean_abs_err" of the final estimate, "late_err" of the estimate
+#: in force over the run's last third; per run: "false" observations, "raised" replays
+TARGETS: tuple[tuple[str, str, float], ...] = (
+    ("realistic_chain", "mean_abs_err", 0.02),
+    ("realistic_chain", "false", 0.0),
+    ("realistic_chain", "raised", 0.0),
+    ("drifting_brake", "late_err", 0.012),
+    ("load_change", "mean_abs_err", 0.01),
+    ("single_wheel", "mean_abs_err", 0.01),
+    ("hilly_engine_brake", "mean_abs_err", 0.02),
+)
 WHEELS = ("FL", "FR", "RL", "RR")
 
 #: issue 6's components, each added to the thesis method on its own (TOML overlays)
@@ -67,23 +96,45 @@ def variant_config(name: str) -> Any:
     return parse_config("[estimator]\nprofile = 'thesis'\n" + COMPONENTS[name])
 
 
-def run_one(task: tuple[str, int, float | None, tuple[str, ...]]) -> dict[str, Any]:
+Task = tuple[str, int, float | None, tuple[str, ...], bool, str]
+
+
+def _raised(exc: BaseException) -> str:
+    """One line: the exception and the innermost frame that raised it."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    where = f" ({Path(frames[-1].filename).name}:{frames[-1].lineno})" if frames else ""
+    return f"{type(exc).__name__}: {exc}{where}".replace("\n", " ")
+
+
+def run_one(task: Task) -> dict[str, Any]:
     """Simulate one (scenario, seed) and replay it with every variant asked (in a worker)."""
-    from apest.replay import replay_log
+    from apest.replay import fast_replay_log, replay_log
     from apest.sim.output import write_outputs
 
-    scenario, seed, duration, variants = task
-    out: dict[str, Any] = {"scenario": scenario, "seed": seed, "scores": {}, "replay_s": {}}
+    scenario, seed, duration, variants, holdout, how = task
+    replay = fast_replay_log if how == "fast" else replay_log
+    out: dict[str, Any] = {
+        "scenario": scenario,
+        "seed": seed,
+        "scores": {},
+        "replay_s": {},
+        "raised": {},
+    }
     with tempfile.TemporaryDirectory(prefix="apest-bench-") as tmp:
         log, truth_path = Path(tmp) / "run.log", Path(tmp) / "truth.json"
         t0 = time.perf_counter()
-        truth = write_outputs(scenario, seed, log, truth_path, duration)
+        truth = write_outputs(scenario, seed, log, truth_path, duration, holdout=holdout)
         out["sim_s"] = time.perf_counter() - t0
         out["sim_duration_s"] = truth["duration_s"]
         for name in variants:
             t0 = time.perf_counter()
-            result = replay_log(log, variant_config(name))
-            out["replay_s"][name] = time.perf_counter() - t0
+            try:
+                result = replay(log, variant_config(name), progress=False)
+            except Exception as exc:  # a crash is a figure of the benchmark, not its end
+                out["raised"][name] = _raised(exc)
+                continue
+            finally:
+                out["replay_s"][name] = time.perf_counter() - t0
             out["scores"][name] = score_run(truth, result.report)
     return out
 
@@ -92,10 +143,15 @@ def _fmt(x: float | None, digits: int = 3) -> str:
     return "–" if x is None else f"{x:.{digits}f}"
 
 
+def _mean(xs: list[float]) -> float | None:
+    return statistics.mean(xs) if xs else None
+
+
 def scenario_table(scenario: str, runs: list[dict[str, Any]]) -> str:
     """The markdown table of one scenario over all its seeds."""
     n = len(runs)
-    events = statistics.mean(r["scores"][PROFILES[0]].events for r in runs)
+    scored = [r["scores"][p] for r in runs for p in PROFILES if p in r["scores"]]
+    events = statistics.mean(s.events for s in scored) if scored else 0.0
     lines = [
         f"### {scenario}",
         "",
@@ -103,34 +159,37 @@ def scenario_table(scenario: str, runs: list[dict[str, Any]]) -> str:
         "",
         "| profile | wheel | mean abs err bar | max abs err bar | no estimate | obs/run "
         "| good/run | false/run | in reject-events/run | wrong wheel/run | median delay s "
-        f"| events to ±{TOLERANCE_BAR} (median; never) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        f"| events to ±{TOLERANCE_BAR} (median; never) | last-third err bar |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rej_lines = []
     for profile in PROFILES:
-        scores: list[RunScore] = [r["scores"][profile] for r in runs]
+        scores: list[RunScore] = [r["scores"][profile] for r in runs if profile in r["scores"]]
         for w in WHEELS:
             ws = [s.wheels[w] for s in scores]
             errs = [x.abs_error for x in ws if x.abs_error is not None]
             delays = [d for x in ws for d in x.delays]
             conv = [x.events_to_tolerance for x in ws if x.events_to_tolerance is not None]
             never = sum(1 for x in ws if x.events_to_tolerance is None)
+            late = [x.late_error for x in ws if x.late_error is not None]
+            per_run = len(ws) or 1
             lines.append(
                 "| "
                 + " | ".join(
                     [
                         profile,
                         w,
-                        _fmt(statistics.mean(errs) if errs else None),
+                        _fmt(_mean(errs)),
                         _fmt(max(errs) if errs else None),
                         str(n - len(errs)),
-                        f"{statistics.mean(x.observations for x in ws):.1f}",
-                        f"{statistics.mean(x.good for x in ws):.1f}",
-                        f"{statistics.mean(x.false for x in ws):.1f}",
-                        f"{statistics.mean(x.in_reject for x in ws):.1f}",
-                        f"{statistics.mean(x.unbraked for x in ws):.1f}",
+                        f"{sum(x.observations for x in ws) / per_run:.1f}",
+                        f"{sum(x.good for x in ws) / per_run:.1f}",
+                        f"{sum(x.false for x in ws) / per_run:.1f}",
+                        f"{sum(x.in_reject for x in ws) / per_run:.1f}",
+                        f"{sum(x.unbraked for x in ws) / per_run:.1f}",
                         _fmt(statistics.median(delays) if delays else None, 2),
-                        f"{_fmt(statistics.median(conv) if conv else None, 0)}; {never}/{n}",
+                        f"{_fmt(statistics.median(conv) if conv else None, 0)}; {never}/{len(ws)}",
+                        _fmt(_mean(late)),
                     ]
                 )
                 + " |"
@@ -140,12 +199,69 @@ def scenario_table(scenario: str, runs: list[dict[str, Any]]) -> str:
             rejected.update(s.rejected)
         rej = ", ".join(f"{k} {v}" for k, v in sorted(rejected.items())) or "none"
         rej_lines.append(f"- {profile}: rejected (wheel-events, all seeds): {rej}")
+        raised = [(r["seed"], r["raised"][profile]) for r in runs if profile in r["raised"]]
+        if raised:
+            rej_lines.append(
+                f"- {profile}: **{len(raised)}/{n} replays raised** (the error columns are over "
+                "the others): " + "; ".join(f"seed {seed}: {msg}" for seed, msg in raised)
+            )
     must: Counter[str] = Counter()
+    first = next((s for s in scored), None)
     for r in runs:
-        must.update(r["scores"][PROFILES[0]].must_reject)
+        for p in PROFILES:
+            if p in r["scores"]:
+                must.update(r["scores"][p].must_reject)
+                break
     truth_rej = ", ".join(f"{k} {v}" for k, v in sorted(must.items())) or "none"
+    if first is None:
+        truth_rej += " (no replay finished)"
     lines += ["", f"- truth: wheel-events that must be rejected: {truth_rej}", *rej_lines, ""]
     return "\n".join(lines)
+
+
+def target_value(runs: list[dict[str, Any]], metric: str, profile: str) -> list[float | None]:
+    """The metric per wheel (or, for per-run metrics, one value) for :data:`TARGETS`."""
+    scores: list[RunScore] = [r["scores"][profile] for r in runs if profile in r["scores"]]
+    if metric == "raised":
+        return [float(sum(1 for r in runs if profile in r["raised"]))]
+    if metric == "false":
+        return [max((float(sum(w.false for w in s.wheels.values())) for s in scores), default=None)]
+    out: list[float | None] = []
+    for w in WHEELS:
+        ws = [s.wheels[w] for s in scores]
+        values = [x.abs_error if metric == "mean_abs_err" else x.late_error for x in ws]
+        if not ws or any(v is None for v in values):
+            out.append(None)  # a run without an estimate misses the target
+        else:
+            out.append(statistics.mean(float(v) for v in values if v is not None))
+    return out
+
+
+def targets_table(results: list[dict[str, Any]], scenarios: list[str]) -> str:
+    """Issue 17's targets for the default profile, and whether each is met."""
+    profile = "default"
+    lines = [
+        "## Targets (issue 17, default profile)",
+        "",
+        "Per wheel FL, FR, RL, RR over the seeds: *mean_abs_err* of the final estimate, "
+        "*late_err* of the estimate in force over the run's last third against the truth "
+        "at each time; per run: the most *false* observations (all wheels) of any run, and "
+        "how many replays *raised* (did not exit 0). – : a run ended without an estimate "
+        "or no replay finished.",
+        "",
+        "| scenario | metric | at most | value | met |",
+        "|---|---|---|---|---|",
+    ]
+    for scenario, metric, bound in TARGETS:
+        if scenario not in scenarios:
+            continue
+        runs = [r for r in results if r["scenario"] == scenario]
+        values = target_value(runs, metric, profile)
+        met = all(v is not None and v <= bound + 1e-12 for v in values)
+        digits = 3 if metric.endswith("err") else 0
+        shown = ", ".join(_fmt(v, digits) for v in values)
+        lines.append(f"| {scenario} | {metric} | {bound:g} | {shown} | {'yes' if met else 'no'} |")
+    return "\n".join(lines) + "\n"
 
 
 HEADER = """# Accuracy benchmark
@@ -238,6 +354,17 @@ def main(argv: list[str] | None = None) -> int:
         default=3,
         help="seeds per scenario that also run each issue-6 component on its own (0: none)",
     )
+    ap.add_argument(
+        "--holdout",
+        action="store_true",
+        help="trucks no test has seen (apest simulate --holdout): other streams, wider ranges",
+    )
+    ap.add_argument(
+        "--replay",
+        choices=("fast", "stream"),
+        default="fast",
+        help="the fast replay of apest replay (default) or the streaming one (--no-fast)",
+    )
     args = ap.parse_args(argv)
     scenarios = [s for s in args.scenarios.split(",") if s]
 
@@ -245,8 +372,8 @@ def main(argv: list[str] | None = None) -> int:
         extra = scenario in COMPONENT_SCENARIOS and seed <= args.component_seeds
         return PROFILES + (tuple(COMPONENTS) if extra else ())
 
-    tasks = [
-        (s, seed, args.duration, variants(s, seed))
+    tasks: list[Task] = [
+        (s, seed, args.duration, variants(s, seed), args.holdout, args.replay)
         for s in scenarios
         for seed in range(1, args.seeds + 1)
     ]
@@ -262,6 +389,10 @@ def main(argv: list[str] | None = None) -> int:
         table = scenario_table(s, [r for r in results if r["scenario"] == s])
         print(table)
         parts.append(table)
+    if any(sc in scenarios for sc, _, _ in TARGETS):
+        targets = targets_table(results, scenarios)
+        print(targets)
+        parts.append(targets)
     if args.component_seeds > 0:
         comp = components_table(results, [s for s in scenarios if s in COMPONENT_SCENARIOS])
         print(comp)
@@ -271,12 +402,14 @@ def main(argv: list[str] | None = None) -> int:
         p: sum(r["sim_duration_s"] for r in results) / sum(r["replay_s"][p] for r in results)
         for p in PROFILES
     }
+    raised = sum(len(r["raised"]) for r in results)
     footer = (
         f"Simulated {len(results)} runs ({sum(r['sim_duration_s'] for r in results) / 3600:.1f} h "
-        f"of driving): simulator {sim_rate:.0f}x real time, replay "
+        f"of driving{', holdout trucks' if args.holdout else ''}): simulator {sim_rate:.0f}x "
+        f"real time, {args.replay} replay "
         + ", ".join(f"{p} {v:.0f}x" for p, v in replay.items())
-        + f" real time (one core each); {wall:.0f} s wall with {args.jobs} jobs. "
-        f"Code: {code_version()}."
+        + f" real time (one core each); {raised} replays raised; {wall:.0f} s wall with "
+        f"{args.jobs} jobs. Code: {code_version()}."
     )
     print(footer)
     parts.append(footer + "\n")
