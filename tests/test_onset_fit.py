@@ -1,19 +1,29 @@
 """The joint slip hinge fit (apest.core.onset_fit): its scores are least squares.
 
 The fit scores candidates through a compressed form of the normal equations
-(per-column features, the other wheels eliminated); these tests check it against a
-plain least-squares solve of the full design built straight from the model of the
-module docstring, and the fit's outcome on a synthetic event with known onsets.
+(reduced columns, the other wheels eliminated: apest.core.onset_design and
+onset_scores); these tests check it against a plain least-squares solve of the
+full design built straight from the model of docs/method.md 2.1, the whole fit
+against a slow reference that scores every candidate that way
+(tests/onset_reference.py) on generated events, and the fit's outcome on a
+synthetic event with known onsets.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from onset_reference import dense_window, reference_fit
 
-from apest.core import onset_fit
 from apest.core.dequantize import dequantize_rows
-from apest.core.onset_fit import WheelFit, fit_event, fit_steps
+from apest.core.onset_design import EventDesign
+from apest.core.onset_fit import WheelFit, _left_out, fit_event, fit_steps
+from apest.core.onset_scores import eliminate, full_fit, profile, whiten
 from apest.core.params import OnsetParams
 
 APP = np.array([0.40, 0.45, 0.35, 0.50])  # true application pressures, bar
@@ -44,7 +54,7 @@ def _event(
 
 
 def _dense_ss(
-    des: onset_fit._Design,
+    des: EventDesign,
     ev: dict[str, np.ndarray],
     p_hat: np.ndarray,
     theta: np.ndarray,
@@ -56,7 +66,8 @@ def _dense_ss(
     nb = t.size // m
 
     def bm(x: np.ndarray) -> np.ndarray:
-        return x[..., : nb * m].reshape(*x.shape[:-1], nb, m).mean(axis=-1)
+        means: np.ndarray = x[..., : nb * m].reshape(*x.shape[:-1], nb, m).mean(axis=-1)
+        return means
 
     dt = np.diff(t, prepend=t[0])
     vbar_full = v.mean(axis=0)
@@ -85,10 +96,10 @@ def _dense_ss(
     return float(r @ r)
 
 
-def _design(params: OnsetParams, ev: dict[str, np.ndarray]) -> tuple[onset_fit._Design, np.ndarray]:
+def _design(params: OnsetParams, ev: dict[str, np.ndarray]) -> tuple[EventDesign, np.ndarray]:
     end = int(np.flatnonzero(ev["p"].max(axis=0) >= params.p_hi_bar)[0])
     p_hat = dequantize_rows(ev["t"], ev["p"])[:, :end]
-    des = onset_fit._Design(
+    des = EventDesign(
         ev["t"][:end],
         ev["v"][:, :end],
         p_hat,
@@ -106,18 +117,17 @@ def test_profile_scores_are_the_least_squares_of_the_full_design() -> None:
     ev = _event()
     des, p_hat = _design(params, ev)
     theta = np.array([0.41, 0.44, 0.36, 0.49])
-    cols = des.columns([0, 1, 2, 3], theta[:, None])[:, :, 0]  # D x B: each wheel at its theta
-    cur = onset_fit._Current(des, cols)
+    cols = des.columns([0, 1, 2, 3], theta[:, None]).candidates(0)  # each wheel at its theta
     pos = 2
     grid = np.array([0.30, 0.34, 0.35, 0.37, 0.42])
-    ss = des.profile(des.columns([pos], grid)[:, 0], *cur.eliminate(pos), 3)
+    ss = profile(des.columns([pos], grid[None, :]).at(0), eliminate(des, cols, pos))
     for th, s in zip(grid, ss, strict=True):
         at = theta.copy()
         at[pos] = th
         dense = _dense_ss(des, ev, p_hat, at, params)
         assert s == pytest.approx(dense, rel=1e-9)
     # and with every theta given (the start and the final fit)
-    ss_all, coef = des.full(cols[:, :, None])
+    ss_all, coef = full_fit(des, des.columns([0, 1, 2, 3], theta[:, None]))
     assert ss_all[0] == pytest.approx(_dense_ss(des, ev, p_hat, theta, params), rel=1e-9)
     assert np.all(coef[0] > 0)
 
@@ -127,25 +137,23 @@ def test_a_wheel_left_out_is_the_fit_without_its_brake() -> None:
     ev = _event()
     des, p_hat = _design(params, ev)
     theta = np.array([0.41, 0.44, 0.36, 0.49])
-    cols = des.columns([0, 1, 2, 3], theta[:, None])[:, :, 0]
-    keep = np.array([1.0, 1.0, 0.0, 1.0])[:, None]
-    xs = cols[:, :, None] * keep
-    xs[des.nf + onset_fit._HH] += (1.0 - keep) * des.ridge
-    ss, coef = des.full(xs)
+    cols = des.columns([0, 1, 2, 3], theta[:, None]).candidates(0)
+    ss, coef = full_fit(des, _left_out(cols))  # trial 1 + 2: wheel 2 left out
     p_without = p_hat.copy()
     p_without[2] = 0.0  # no hinge: no slip and no share of the brake column
     kept = theta[[0, 1, 3]]
-    assert ss[0] == pytest.approx(_dense_ss(des, ev, p_without, kept, params), rel=1e-9)
-    assert coef[0, 2] == pytest.approx(0.0, abs=1e-6)
+    assert ss[3] == pytest.approx(_dense_ss(des, ev, p_without, kept, params), rel=1e-9)
+    assert coef[3, 2] == pytest.approx(0.0, abs=1e-6)
+    assert ss[0] == pytest.approx(_dense_ss(des, ev, p_hat, theta, params), rel=1e-9)
 
 
 def test_whitening_drops_what_the_other_slips_cannot_tell_apart() -> None:
-    w = np.array(onset_fit._whiten([[4.0, 2.0, 1.0], [2.0, 5.0, 3.0], [1.0, 3.0, 6.0]]))
     m = np.array([[4.0, 2.0, 1.0], [2.0, 5.0, 3.0], [1.0, 3.0, 6.0]])
+    w = whiten(m)
     assert np.allclose(w.T @ w, np.linalg.inv(m))
-    singular = [[1.0, 1.0], [1.0, 1.0]]  # two identical slips: only their sum is seen
-    w = np.array(onset_fit._whiten(singular))
-    assert np.allclose(w.T @ w, np.linalg.pinv(np.array(singular)))
+    singular = np.array([[1.0, 1.0], [1.0, 1.0]])  # two identical slips: only their sum is seen
+    w = whiten(singular)
+    assert np.allclose(w.T @ w, np.linalg.pinv(singular))
 
 
 def test_fit_finds_the_application_pressures() -> None:
@@ -168,7 +176,7 @@ def test_only_the_braked_wheels_are_fitted_and_the_result_is_deterministic() -> 
     ev = _event(braked=(1,), noise=0.003)
     braked = np.array([False, True, False, False])
     args = (ev["t"], ev["v"], ev["p"], braked, np.full(4, 0.4), params)
-    kw = {"torque": ev["torque"], "driven": DRIVEN, "slope": ev["slope"]}
+    kw: dict[str, Any] = {"torque": ev["torque"], "driven": DRIVEN, "slope": ev["slope"]}
     fits = fit_event(*args, **kw)
     assert fits[0] is None and fits[2] is None and fits[3] is None
     assert fits[1] is not None and fits[1].ok and abs(fits[1].theta - APP[1]) < 0.01
@@ -176,7 +184,7 @@ def test_only_the_braked_wheels_are_fitted_and_the_result_is_deterministic() -> 
 
 
 def test_fits_stepped_in_turns_come_out_as_alone() -> None:
-    """Two fits advanced alternately (the scratch memory is shared) equal each alone."""
+    """Two fits advanced alternately (the daemon's and a replay's could) equal each alone."""
     params = OnsetParams(method="fit")
     evs = [_event(seed=4), _event(seed=5, braked=(0, 2))]
     args = [
@@ -232,3 +240,144 @@ def test_a_short_window_is_rejected() -> None:
         ev["t"][cut], ev["v"][:, cut], ev["p"][:, cut], np.ones(4, bool), np.full(4, 0.4), params
     )
     assert all(f is not None and f.why == "short_window" for f in fits)
+
+
+@pytest.mark.parametrize("steps", [1, 2, 4, 8, 12])
+def test_a_pressure_that_jumps_past_p_hi_is_fitted_without_crashing(steps: int) -> None:
+    """Issue 17's crash: a pressure that rises from zero past p_hi within a few blocks
+    (a fast apply, a lagged sensor catching up) leaves fewer blocks above zero than
+    the body coordinates plus one; the old scratch buffer was sized for the hinges
+    and overflowed there (ValueError: operands could not be broadcast)."""
+    params = OnsetParams(method="fit")
+    ev = _event(seed=7)
+    p = np.zeros_like(ev["p"])
+    rise = 300
+    for k in range(steps):
+        p[:, rise + k :] = 0.1 * (k + 1)
+    p[:, rise + steps :] = 1.3
+    fits = fit_event(
+        ev["t"], ev["v"], p, np.ones(4, bool), np.full(4, 0.4), params,
+        ev["torque"], DRIVEN, ev["slope"],
+    )  # fmt: skip
+    for f in fits:
+        assert f is not None and math.isfinite(f.theta) and 0.0 <= f.theta <= 1.15
+        assert not f.ok or f.variance > 0.0
+
+
+@st.composite
+def _generated(draw: st.DrawFn) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    """An event of 1..4 braked wheels, short or long ramps, pressures truncated to a
+    step (or not), with or without the torque and slope regressors."""
+    braked = draw(st.lists(st.booleans(), min_size=4, max_size=4).filter(any))
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    dt = 0.01
+    pre = draw(st.sampled_from([0.4, 1.0, 2.0]))
+    ramp = draw(st.sampled_from([0.4, 1.0, 3.0, 8.0]))  # bar/s
+    peak = draw(st.sampled_from([0.25, 0.7, 1.3]))
+    step = draw(st.sampled_from([0.0, 0.01, 0.05, 0.1]))
+    noise = draw(st.sampled_from([0.002, 0.01, 0.04]))
+    app = rng.uniform(0.1, 0.7, 4)
+    lag = rng.uniform(0.0, 0.08, 4)  # each wheel's pressure a little behind the others
+    n_t = int((pre + peak / ramp + 0.3) / dt)
+    t = 1_700_000_000.0 + np.arange(n_t) * dt + rng.uniform(-2e-4, 2e-4, n_t)
+    p = np.zeros((4, n_t))
+    for j in range(4):
+        if braked[j]:
+            p[j] = np.clip(ramp * (t - t[0] - pre - lag[j]), 0.0, peak)
+    hinge = np.clip(p - app[:, None], 0.0, None)
+    if step:
+        p = np.floor(p / step + 1e-9) * step
+    torque = -300.0 - 100.0 * np.cos(0.5 * (t - t[0]))
+    slope = 0.5 + 0.2 * np.sin(0.7 * (t - t[0]))
+    decel = 0.1 + 0.02 * slope + 0.0002 * torque + 2.0 * hinge.sum(axis=0) / 4
+    body = 50.0 - 3.6 * np.cumsum(decel * dt)
+    speeds = (
+        body
+        - 0.5 * hinge
+        - 0.0005 * DRIVEN[:, None] * torque
+        + noise * rng.standard_normal((4, n_t))
+    )
+    regressors = draw(st.sampled_from(["both", "torque", "none"]))
+    args = (t, speeds, p, np.array(braked), rng.uniform(0.0, 1.2, 4), OnsetParams(method="fit"))
+    kw = {
+        "torque": torque if regressors != "none" else None,
+        "driven": DRIVEN,
+        "slope": slope if regressors == "both" else None,
+    }
+    return args, kw
+
+
+#: how closely a score (an SS) agrees between the fast fit and the dense solve,
+#: relative to the SS of the fixed columns alone: both reach a score by taking what
+#: the theta columns explain from that, so their rounding is relative to it. Measured
+#: on generated events: 3e-9 at most
+SCORE_EPS = 1e-8
+
+
+def _variance_tolerance(fine: list[float], ss: list[float], ss_min: float, err: float) -> float:
+    """How far the two variances may differ, relative, where each score may be off by
+    ``err`` (see the test)."""
+    i = int(np.argmin(ss))
+    lo, hi = max(0, i - 5), min(len(ss), i + 6)
+    u = np.arange(hi - lo, dtype=float)
+    weights = np.linalg.pinv(np.column_stack([u * u, u, np.ones(hi - lo)]))[0]
+    h = (fine[hi - 1] - fine[lo]) / (hi - lo - 1)
+    curvature = float(weights @ (np.array(ss[lo:hi]) - ss[i])) / h**2
+    return err / ss_min + 2.0 * err * float(np.abs(weights).sum()) / (curvature * h**2)
+
+
+@settings(
+    max_examples=20, deadline=None, derandomize=True, database=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)  # fmt: skip
+@given(ev=_generated())
+def test_the_fast_fit_is_the_slow_reference(ev: tuple[tuple[Any, ...], dict[str, Any]]) -> None:
+    """fit_event gives what the dense reference gives: the same thetas (grid values,
+    exactly), verdicts and crossing times; gains to 1e-6 relative; variances to the
+    rounding the curvature amplifies.
+
+    Each fast score is within err = SCORE_EPS ss0 of the dense one (ss0: the SS of the
+    fixed columns alone). The variance is sigma^2 / a, sigma^2 = SS_min / dof and a =
+    sum_i w_i (SS_i - SS_min) / h^2 over the up to 11 fine points around the
+    minimum: so sigma^2 may be off by err / SS_min relative, and a by 2 err sum|w_i|
+    / h^2, relative to a (:func:`_variance_tolerance`). Two thetas whose scores are
+    within 2 err of each other are a tie, and either is right."""
+    args, kw = ev
+    t, speeds, pressures, braked_mask, theta0, params = args
+    fast = fit_event(t, speeds, pressures, braked_mask, theta0, params, **kw)
+    trace: dict[str, Any] = {}
+    slow = reference_fit(t, speeds, pressures, braked_mask, theta0, params, **kw, trace=trace)
+    assert [f is None for f in fast] == [r is None for r in slow]
+    window = dense_window(t, speeds, pressures, braked_mask, params, **kw)
+    if window is None:  # too short a window: the fit says so and keeps the start
+        assert fast == [
+            None if r is None else WheelFit(r[0], r[1], r[2], r[3], r[4], r[5]) for r in slow
+        ]
+        return
+    dense = window[2]
+    braked = [j for j in range(4) if braked_mask[j]]
+    err = SCORE_EPS * dense.fit(braked, [math.inf] * len(braked))[0]  # the hinges all shut
+    got = [(f.theta, f.why) for f in fast if f is not None]
+    want = [(r[0], r[5]) for r in slow if r is not None]
+    assert [why for _, why in got] == [why for _, why in want]
+    if got != want:
+        # a tie: where a brake explains nothing, its profile is flat and which of its
+        # thetas scores lowest is rounding (the other wheels may follow it)
+        ss_fast = dense.fit(braked, [th for th, _ in got])[0]
+        ss_slow = dense.fit(braked, [th for th, _ in want])[0]
+        assert abs(ss_fast - ss_slow) <= 2 * err
+        moved = [why for (th, why), (th_ref, _) in zip(got, want, strict=True) if th != th_ref]
+        assert "no_brake_response" in moved
+        return
+    profiles, ss_min = trace["profiles"], trace["ss_min"]
+    for j, (f, r) in enumerate(zip(fast, slow, strict=True)):
+        if r is None or f is None:
+            continue
+        _, var, gain, t_cross, ok, _ = r
+        assert (f.ok, f.t_cross) == (ok, t_cross), j
+        assert f.gain == pytest.approx(gain, rel=1e-6, abs=1e-9)
+        if not math.isfinite(var):
+            assert not math.isfinite(f.variance)
+            continue
+        fine, ss = profiles[braked.index(j)]
+        assert f.variance == pytest.approx(var, rel=_variance_tolerance(fine, ss, ss_min, err))
