@@ -173,9 +173,9 @@ def _add_chain(run: Run, truth: dict[str, Any]) -> None:
     info: dict[str, Any] = {}
     if run.holdout:
         truth["holdout"] = True
-    end_pa = truck.application_bar
-    if run.application is not None:
-        end_pa = tuple(float(x) for x in run.application[:, -1])  # type: ignore[assignment]
+    end_pa: tuple[float, ...] = truck.application_bar
+    if run.application is not None:  # a drifting brake: its value at the end of the run
+        end_pa = tuple(float(x) for x in run.application[:, -1])
     if chain.pressure is not None or run.application is not None:
         for i, w in enumerate(WHEELS):
             wheels[w]["application_pressure_bar"] = round(_sensed(run, i, end_pa[i]), 4)

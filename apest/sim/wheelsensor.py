@@ -21,8 +21,9 @@ tooth of a tone ring of ``N`` teeth (80-100 on trucks), and the ECU times the ed
    ``tau``; at low frequency it delays the speed by ``order x tau`` (tens of ms).
 
 A measurement is the mean speed between its two edges, so it belongs to about half
-a cycle before the cycle's end. The rolled distance is the trapezoidal integral of
-the wheel's speed at the 10 ms ticks (the speed is linear between ticks).
+a cycle before the cycle's end; until two edges have come (the ECU's start) the speed
+reads 0. The rolled distance is the trapezoidal integral of the wheel's speed at
+the 10 ms ticks (the speed is linear between ticks).
 
 >>> import numpy as np
 >>> v = np.full(300, 10.0)                     # 36 km/h for 3 s
