@@ -87,6 +87,10 @@ class CanConfig:
     #: "no value" rules: "auto" = J1939 codes for J1939 DBCs (declared, or every id 29-bit),
     #: the DBC's own value tables and ranges for the others
     semantics: Literal["auto", "j1939", "dbc"] = "auto"
+    #: onto the 100 Hz tick: "hold" every input's latest sample; "linear": wheel speeds
+    #: interpolated, the core running resample_delay_s behind (apest.core.resample)
+    resample: Literal["hold", "linear"] = "hold"
+    resample_delay_s: float = 0.06
     source_address: int = -1
     output_priority: int = 6
     output_source_address: int = 0x80
@@ -440,6 +444,12 @@ def _validate(cfg: Config) -> None:
         "can.source_address",
         c.source_address,
         "must be -1 (any) or 0..253",
+    )
+    _check(
+        0.005 <= c.resample_delay_s <= 0.5,
+        "can.resample_delay_s",
+        c.resample_delay_s,
+        "must be between 0.005 and 0.5 s (a little over the slowest wheel speed's period)",
     )
     _check(0 <= c.output_priority <= 7, "can.output_priority", c.output_priority, "must be 0..7")
     _check(

@@ -9,6 +9,7 @@ gives the estimates the live daemon gave.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -17,6 +18,7 @@ import numpy.typing as npt
 from apest.config import Config, ConfigError
 from apest.core.estimator import Estimator, Marks
 from apest.core.event import EventResult
+from apest.core.resample import Resampler
 from apest.core.signals import VEHICLE_INPUTS
 from apest.core.wheel import Snapshot, WheelEstimator
 from apest.io.codec import InputDecoder, OutputEncoder
@@ -60,13 +62,43 @@ class Engine:
         self.t_start: float | None = None
         self.overruns = 0
         self.bus_errors = 0
+        #: ``can.resample = "linear"``: frames go to the resampler, which fills the store as
+        #: of ``resample_delay`` before each tick (apest.core.resample); None: held
+        self.resampler: Resampler | None = None
+        self.resample_delay = 0.0
+        if config.can.resample == "linear":
+            names = self.store.names
+            self.resample_delay = config.can.resample_delay_s
+            interpolated = [n.startswith("speed_") for n in names]
+            self.resampler = Resampler(len(names), interpolated, self.resample_delay)
+            self._arrived_v = [math.nan] * len(names)
+            self._arrived_t = [math.nan] * len(names)
 
     def on_frame(self, can_id: int, data: bytes, t: float, extended: bool = True) -> str | None:
         """Decode one received frame (an 11-bit id if not ``extended``) into the signal
-        store; return its problem or None."""
-        return self.decoder.decode(can_id, data, t, self.store.values, self.store.times, extended)
+        store, or the resampler; return its problem or None."""
+        if self.resampler is None:
+            return self.decoder.decode(
+                can_id, data, t, self.store.values, self.store.times, extended
+            )
+        dec = self.decoder.lookup(can_id, extended)
+        arrived_v, arrived_t = self._arrived_v, self._arrived_t
+        if dec is not None:
+            for i, _ in dec.targets:
+                arrived_t[i] = math.nan  # what the frame does not write stays NaN
+        problem = self.decoder.decode(can_id, data, t, arrived_v, arrived_t, extended)
+        if dec is not None:
+            push = self.resampler.push
+            for i, _ in dec.targets:
+                if arrived_t[i] == arrived_t[i]:
+                    push(i, t, arrived_v[i])
+        return problem
 
     def tick(self, t: float) -> tuple[list[EventResult], list[Published]]:
+        """One tick at time ``t`` (the core's time is ``t - resample_delay``)."""
+        if self.resampler is not None:
+            t = t - self.resample_delay
+            self.resampler.fill(t, self.store.values, self.store.times)
         if self.t_start is None:
             self.t_start = t
         events = self.estimator.tick(t)
@@ -85,13 +117,15 @@ class Engine:
         times: FloatArray,
         at_row: Callable[[int], None] | None = None,
     ) -> tuple[list[tuple[int, list[EventResult]]], int, list[tuple[int, list[Published]]]]:
-        """:meth:`tick` at each ``t[i]`` with the store at ``values[i]``, ``times[i]``
+        """:meth:`tick` at each ``t[i]`` with the store at ``values[i]``, ``times[i]`` (as of
+        ``t[i] - resample_delay``)
         (:meth:`Estimator.tick_many`): the events by row, how many frames the ticks
         publish, and, if ``at_row`` is given, the frames by row. ``at_row(i)`` sets the
         store and the decoder's counters as they were at row i (the status frame
         reads them); without it no frame is built, only counted."""
         if not len(t):
             return [], 0, []
+        t = t - self.resample_delay  # the core's times (the rows are the store then)
         if self.t_start is None:
             self.t_start = float(t[0])
         est = self.estimator

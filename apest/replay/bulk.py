@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 
 from apest.config import Config
 from apest.core.event import EventResult
+from apest.core.resample import BlockState, resample_block
 from apest.engine import Engine
 from apest.io.bulkcandump import CHUNK_BYTES, Chunk, iter_chunks
 from apest.io.bulkdecode import decode_message, supported
@@ -54,7 +55,7 @@ from apest.io.logformats import BadLine, detect_format, iter_log
 from apest.io.logformats.textio import decompressed_size
 from apest.replay.progress import Progress
 from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, build_report
-from apest.replay.streaming import log_file, replay_log
+from apest.replay.streaming import log_file, replay_log, replay_with_engine
 from apest.replay.ticks import MAX_GAP_S, TickClock, tick_runner
 
 #: a frame this far (in ticks) from a tick time may start one: the exact schedule decides
@@ -167,6 +168,13 @@ class _Filler:
         self.times = np.full(n, -np.inf)
         self.counters = np.zeros(len(_COUNTERS), dtype=np.int64)
         self.seen = [0] * len(self.messages)
+        #: ``can.resample = "linear"``: per input, what the resampler carries between chunks
+        self.delay = engine.resample_delay
+        self.resampled: list[BlockState] | None = None
+        self.interpolated: list[bool] = []
+        if engine.resampler is not None:
+            self.resampled = [BlockState() for _ in range(n)]
+            self.interpolated = list(engine.resampler.interpolated)
 
     def _message_of(self, chunk: Chunk) -> NDArray[np.int64]:
         """Index into :attr:`messages` of each frame; -1 for unknown ids.
@@ -195,9 +203,17 @@ class _Filler:
         return m
 
     def fill(
-        self, chunk: Chunk, bounds: NDArray[np.int64], *, per_tick_counters: bool = True
+        self,
+        chunk: Chunk,
+        bounds: NDArray[np.int64],
+        ticks: NDArray[np.float64] | None = None,
+        *,
+        per_tick_counters: bool = True,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64] | None]:
         """Per tick (row): the store's values, its times, and the decoder's counters.
+
+        Resampling (``can.resample = "linear"``) needs the ticks' times: the store is
+        then each input as of ``tick - delay`` (:func:`apest.core.resample.resample_block`).
 
         Values and times come as (ticks x inputs) views of column-major arrays: the
         core reads them an input at a time. Without ``per_tick_counters`` only the
@@ -219,6 +235,9 @@ class _Filler:
         vals = np.empty((width, len(b)))
         times = np.empty((width, len(b)))
         filled = np.zeros(width, dtype=np.bool_)
+        #: resampling: per input, the chunk's samples (positions, stamps, values)
+        samples: dict[int, tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]
+        samples = {}
         for m, dec in enumerate(self.messages):
             rows = np.flatnonzero((msg == m) & ~short)
             if not len(rows):
@@ -241,6 +260,11 @@ class _Filler:
                     oor_any[sub] |= oor
                     missing[sub] += np.isnan(v) & ~oor
                 filled[col] = True
+                if self.resampled is not None:
+                    samples[col] = (rows if sub is None else rows[sub], tt, v)
+                    self.values[col] = v[-1]
+                    self.times[col] = tt[-1]
+                    continue
                 held_v = np.empty(len(v) + 1)
                 held_t = np.empty(len(v) + 1)
                 held_v[0], held_v[1:] = self.values[col], v
@@ -256,9 +280,19 @@ class _Filler:
                 flags[rows, 3] = oor_any
                 flags[rows, 4] = missing
             self.seen[m] += len(rows)
-        held = np.flatnonzero(~filled)  # inputs no frame of this chunk wrote
-        vals[held] = self.values[held, None]
-        times[held] = self.times[held, None]
+        if self.resampled is not None:
+            assert ticks is not None
+            tau = ticks - self.delay
+            none = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+            for col, state in enumerate(self.resampled):
+                pos, st, sv = samples.get(col, none)
+                vals[col], times[col] = resample_block(
+                    state, pos, st, sv, b, tau, self.interpolated[col]
+                )
+        else:
+            held = np.flatnonzero(~filled)  # inputs no frame of this chunk wrote
+            vals[held] = self.values[held, None]
+            times[held] = self.times[held, None]
         per_tick = None
         if flags is not None:
             cum = np.empty((n + 1, len(_COUNTERS)), dtype=np.int64)
@@ -276,6 +310,11 @@ class _Filler:
         self.set_counters(self.counters.tolist())
         for m, dec in enumerate(self.messages):
             self.decoder.seen[dec.name] += self.seen[m]
+        if self.resampled is not None and engine.resampler is not None:
+            for col, st in enumerate(self.resampled):
+                engine.resampler.set_state(
+                    col, st.held_t, st.held_v, st.pending_t.tolist(), st.pending_v.tolist()
+                )
 
     def set_counters(self, row: list[int]) -> None:
         c = self.decoder.counters
@@ -320,7 +359,10 @@ def chunks_of(
 
 def engine_supported(engine: Engine) -> bool:
     """True if the array rules take every input signal the engine decodes (classic frames;
-    a CAN FD message longer than 8 bytes needs the streaming replay)."""
+    a CAN FD message longer than 8 bytes needs the streaming replay), and, when inputs are
+    resampled, the core runs blocks of ticks (it would refill the store tick by tick)."""
+    if engine.resampler is not None and not engine.estimator.bulk_ok:
+        return False
     return all(d.length <= 8 and supported(s) for d in _decoders(engine) for _, s in d.targets)
 
 
@@ -348,8 +390,12 @@ def replay_with(
 ) -> FastRun:
     """Replay a log through a given engine (fresh, or with a restored learned state)."""
     path = log_file(path)
-    if not engine_supported(engine):
-        raise ValueError("an input message is longer than 8 bytes: use the streaming replay_log")
+    if not engine_supported(engine):  # the same result, frame by frame
+        t0 = time.perf_counter()
+        res, span = replay_with_engine(
+            engine, path, out_log=out_log, progress=progress, fmt=fmt, on_event=on_event
+        )
+        return FastRun(res, engine, span, {"streaming": time.perf_counter() - t0})
     config = engine.config
     dt = config.estimator.dt
     sched = _Schedule(dt, math.ceil(config.estimator.stale_after_s / dt) + 1)
@@ -417,7 +463,7 @@ def replay_with(
                 lo, hi = min(lo, float(chunk.t.min())), max(hi, float(chunk.t.max()))
             ticks, bounds = sched.ticks_of(chunk.t)
             per_tick = out is not None or not bulk  # the status frame reads the counters
-            vals, times, counts = filler.fill(chunk, bounds, per_tick_counters=per_tick)
+            vals, times, counts = filler.fill(chunk, bounds, ticks, per_tick_counters=per_tick)
             c2 = clock()
             spent["decode_fill"] += c2 - c1
             if bulk:

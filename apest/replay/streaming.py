@@ -96,8 +96,33 @@ def replay_log(
     on_event: Callable[[EventResult], None] | None = None,
 ) -> ReplayResult:
     """Replay one log through a fresh :class:`Engine`; see the module doc."""
+    return replay_with_engine(
+        Engine(config),
+        path,
+        out_log=out_log,
+        progress=progress,
+        trace=trace,
+        strict=strict,
+        fmt=fmt,
+        on_event=on_event,
+    )[0]
+
+
+def replay_with_engine(
+    engine: Engine,
+    path: str | Path,
+    *,
+    out_log: str | Path | None = None,
+    progress: bool = False,
+    trace: bool = False,
+    strict: bool = False,
+    fmt: str = "auto",
+    on_event: Callable[[EventResult], None] | None = None,
+) -> tuple[ReplayResult, tuple[float, float] | None]:
+    """:func:`replay_log` through a given engine; also the log's earliest and latest
+    frame time (None: no frames), as the bulk replay's :class:`~apest.replay.bulk.FastRun`."""
     path = log_file(path)
-    engine = Engine(config)
+    config = engine.config
     dt = config.estimator.dt
     stale_ticks = math.ceil(config.estimator.stale_after_s / dt) + 1
     result = ReplayResult(report={})
@@ -111,6 +136,7 @@ def replay_log(
     run_tick = tick_runner(
         engine, result, out, channel, on_event, None if tracer is None else tracer.sample
     )
+    lo, hi = math.inf, -math.inf
 
     try:
         n_items = 0
@@ -131,6 +157,7 @@ def replay_log(
                 run_tick(at)
             on_frame(can_id, data, t, item.extended)  # type: ignore[union-attr]
             result.frames += 1
+            lo, hi = min(lo, t), max(hi, t)
             if not n_items & 0x3FFF:
                 bar.update(n_items)
         if (last := clock.last_tick()) is not None:
@@ -145,4 +172,4 @@ def replay_log(
     result.report["inputs"] = engine.decoder.role_report()
     if tracer is not None:
         result.trace = tracer.arrays()
-    return result
+    return result, ((lo, hi) if result.frames else None)
