@@ -191,3 +191,103 @@ def reencode(src: Path, dst: Path, *, speed_every: int = 2, seed: int = 1) -> in
             put(t, 0x2B0, _encode(_PT, "DRV_TRQ", trq))
     dst.write_text("\n".join(out) + "\n", encoding="ascii")
     return len(out)
+
+
+# -- a car with hydraulic brakes (dbc/examples/hatchback.dbc, docs/vehicles.md) ----------
+
+HATCHBACK = ROOT / "dbc" / "examples" / "hatchback.dbc"
+_CAR = cantools.database.load_file(str(HATCHBACK), strict=False)
+PSI_BAR = 0.06894757293168361
+
+
+def car_config_text(dbc: str | Path = HATCHBACK) -> str:
+    """The hatchback's config: one master-cylinder pressure for every wheel, speeds in m/s
+    at 50 Hz (interpolated onto the tick), the inputs a car does not send set to ""."""
+    lines = [
+        "[can]",
+        f'dbc = "{dbc}"',
+        'resample = "linear"  # wheel speeds at 50 Hz',
+        "",
+        "[inputs]",
+        'brake_pedal = ""',
+        'accelerator_pedal = "ENG1.ACC_PEDAL"',
+        'brake_switch = "ESP2.BRK_LIGHT"',
+        'abs_active = "ESP2.ABS_ACT"',
+        'retarder_active = ""',
+        'exhaust_brake_active = ""',
+        'clutch_open = ""',
+        'road_slope = ""',
+        'wheel_torque = ""',
+        'torque_loss = ""',
+    ]
+    for w, axle, side in WHEELS:
+        lines += [
+            "",
+            f"[wheels.{w}]",
+            f'speed = "WHL_SPD.WHL_SPD_{w}"',
+            'pressure = "ESP2.CYL_PRES"  # the master cylinder: hydraulic brakes',
+            f"axle = {axle}",
+            f'side = "{side}"',
+            f"driven = {'true' if axle == 1 else 'false'}  # front-wheel drive",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def reencode_car(src: Path, dst: Path, *, master: str = "FL", seed: int = 1) -> int:
+    """Write ``src`` (apest's layout) to ``dst`` on the hatchback's bus: the ``master``
+    wheel's pressure as the master-cylinder pressure (psi), speeds in m/s at 50 Hz."""
+    rng = random.Random(seed)
+    out: list[str] = []
+
+    def put(t: float, can_id: int, data: bytes) -> None:
+        out.append(format_line(t, "can0", can_id, data, extended=False))
+
+    n_speed = n_pres = n_drv = 0
+    flags: dict[str, int | None] = {"AbsActive": 0, "BrakeSwitch": 0}
+    for item in iter_log(src):
+        if not isinstance(item, Frame):
+            continue
+        name, r = _raws(item)
+        t = item.t
+        if name == "EBS_WheelSpeeds":
+            n_speed += 1
+            if (n_speed - 1) % 2:
+                continue
+            raws = {}
+            for w, _, _ in WHEELS:
+                raw = r[f"WheelSpeed{w}"]
+                raws[f"WHL_SPD_{w}"] = 65535 if raw is None else round(raw / 256 / 3.6 / 0.001)
+            put(t, 0x386, _encode(_CAR, "WHL_SPD", raws))
+        elif name == "EBS_BrakePressures":
+            n_pres += 1
+            page = (n_pres - 1) % 2
+            if page == 0:
+                p = r[f"BrakePressure{master}"]
+                esp = {
+                    "ESP2_MUX": 0,
+                    "ABS_ACT": _or(flags["AbsActive"], 3),
+                    "ESP_ACT": 0,
+                    "BRK_LIGHT": _or(flags["BrakeSwitch"], 3),
+                    "CYL_PRES": 65535 if p is None else round(p * 0.001 / PSI_BAR / 0.01),
+                }
+            else:
+                esp = {"ESP2_MUX": 1, "LAT_ACCEL": rng.randint(-20, 20), "LONG_ACCEL": 0}
+            esp["ESP2_ALIVE"] = n_pres % 16
+            put(t, 0x220, _encode(_CAR, "ESP2", esp))
+        elif name == "EBS_Driver":
+            n_drv += 1
+            flags = {"AbsActive": r["AbsActive"], "BrakeSwitch": r["BrakeSwitch"]}
+            acc = r["AcceleratorPedalPosition"]
+            pedal = 255 if acc is None else min(254, round(acc * 0.4 / 0.390625))
+            rpm = 8000 + rng.randint(0, 80)
+            # ENG1's overlapping TQ_REF / CAN_VER do not encode through cantools: by hand
+            eng = bytes([0, pedal, rpm & 0xFF, rpm >> 8, 0x16, 0xFF, 0xFF, 0xFF])
+            put(t + 1e-4, 0x329, eng)
+            steer = {"STEER_ANGLE": rng.randint(-20, 20), "STEER_RATE": 0, "STEER_STAT": 0}
+            steer |= {"STEER_ALIVE": n_drv % 16, "STEER_CRC": rng.randint(0, 15)}
+            put(t + 2e-4, 0x2B0, _encode(_CAR, "STEER", steer))
+            if n_drv % 10 == 0:
+                put(t + 3e-4, 0x52A, _encode(_CAR, "CLUSTER", {"DISP_SPEED": 50,
+                                                               "ODOMETER": 412345}))  # fmt: skip
+    dst.write_text("\n".join(out) + "\n", encoding="ascii")
+    return len(out)

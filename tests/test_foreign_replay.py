@@ -97,3 +97,31 @@ def test_foreign_bus_bulk_equals_streaming(drive: dict[str, Any]) -> None:
     b = fast_replay_log(short, drive["config"]).report
     assert json.dumps(a) == json.dumps(b)
     assert sum(len(w["observations"]) for w in a["wheels"].values()) > 0
+
+
+def test_hydraulic_car_one_pressure_for_every_wheel(drive: dict[str, Any]) -> None:
+    """The hatchback (docs/vehicles.md): m/s speeds at 50 Hz, one master-cylinder pressure
+    in psi behind a multiplexer for all four wheels; each wheel still gets its estimate."""
+    import foreign_layout
+
+    log = drive["tmp"] / "drive.log"
+    car = drive["tmp"] / "car.log"
+    foreign_layout.reencode_car(log, car)
+    cfg = parse_config(foreign_layout.car_config_text())
+    assert {w.pressure for w in cfg.wheels.values()} == {"ESP2.CYL_PRES"}
+    report = fast_replay_log(car, cfg).report
+    assert report["never_seen_messages"] == [] and report["decode"]["out_of_range"] == 0
+    counts = {w: len(r["observations"]) for w, r in report["wheels"].items()}
+    assert min(counts.values()) >= 10, counts
+    for w, r in report["wheels"].items():
+        truth = drive["truth"]["wheels"][w]["application_pressure_bar"]
+        assert r["state"] == "valid" and abs(r["estimate_bar"] - truth) < 0.06, w
+    # against the same drive in apest's layout with FL's pressure for every wheel (at 100 Hz,
+    # where the car has 50 Hz and coarser speeds: close, not equal)
+    common = "".join(
+        f'[wheels.{w}]\npressure = "EBS_BrakePressures.BrakePressureFL"\n'
+        for w in ("FL", "FR", "RL", "RR")
+    )
+    ref = fast_replay_log(log, parse_config(common)).report
+    for w, r in ref["wheels"].items():
+        assert abs(report["wheels"][w]["estimate_bar"] - r["estimate_bar"]) < 0.03, w

@@ -148,6 +148,17 @@ def _num(x: float) -> str:
     return f"{x:.3f}" if abs(x) < 100 else f"{x:.1f}"
 
 
+def _shown(path: Any) -> str:
+    """A path as the user would type it: relative to the working directory if inside it."""
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, list[str]]:
     """The table for the terminal, and the one-line problems (missing roles first)."""
     from apest.io.codec import format_id, group_digits
@@ -163,7 +174,7 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
         )
         j1939 = any(r.j1939 for r in decoder.roles.values() if r.dbc == f.path)
         rules = "J1939 no-value codes" if j1939 else "its value tables and ranges"
-        line = f"DBC: {f.path} ({len(f.db.messages)} messages, {kind}; values: {rules})"
+        line = f"DBC: {_shown(f.path)} ({len(f.db.messages)} messages, {kind}; values: {rules})"
         if f.quirks:
             line += f"; quirks tolerated in {', '.join(sorted(f.quirks))}"
         head.append(line)
@@ -185,7 +196,7 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
             (
                 role.label,
                 role.ref,
-                format_id(role.frame_id, role.extended),
+                role.id_text,
                 group_digits(s.samples),
                 "-" if rate is None else f"{rate:.1f}",
                 _num(s.lo),

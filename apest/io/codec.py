@@ -450,15 +450,23 @@ class Role:
     dbc_unit: str
     dbc: Path
     j1939: bool
+    by_pgn: bool = False  # matched by PGN (``can.match = "pgn"``), not by id
 
     @property
     def label(self) -> str:
         return role_label(self.store_name)
 
     @property
+    def id_text(self) -> str:
+        """``0x4B0``, ``0x18FF100B``, or ``PGN 0xFE6E`` when matched by PGN."""
+        if self.by_pgn:
+            return f"PGN 0x{j1939_pgn(self.frame_id):04X}"
+        return format_id(self.frame_id, self.extended)
+
+    @property
     def where(self) -> str:
         """``WHL_SPD.WHL_SPD_FL (0x4B0)``."""
-        return f"{self.ref} ({format_id(self.frame_id, self.extended)})"
+        return f"{self.ref} ({self.id_text})"
 
 
 class DecodeCounters:
@@ -548,7 +556,17 @@ class InputDecoder:
             self.input_message[name] = msg_name
             ext = bool(msg.is_extended_frame)
             self.roles[name] = Role(
-                name, key, ref, msg_name, msg.frame_id, ext, unit, dbc_unit, f.path, j1939
+                name,
+                key,
+                ref,
+                msg_name,
+                msg.frame_id,
+                ext,
+                unit,
+                dbc_unit,
+                f.path,
+                j1939,
+                by_pgn=self.match_pgn and ext,
             )
             if msg_name in f.quirks and msg_name not in f.warned:
                 f.warned.add(msg_name)
@@ -680,7 +698,7 @@ class InputDecoder:
             r.label: {
                 "key": r.key,
                 "signal": r.ref,
-                "id": format_id(r.frame_id, r.extended),
+                "id": r.id_text,
                 "unit": r.unit,
                 "frames": self.seen.get(r.message, 0),
             }
