@@ -181,7 +181,7 @@ def scenario_table(scenario: str, runs: list[dict[str, Any]]) -> str:
                         w,
                         _fmt(_mean(errs)),
                         _fmt(max(errs) if errs else None),
-                        str(n - len(errs)),
+                        str(len(ws) - len(errs)),
                         f"{sum(x.observations for x in ws) / per_run:.1f}",
                         f"{sum(x.good for x in ws) / per_run:.1f}",
                         f"{sum(x.false for x in ws) / per_run:.1f}",
@@ -258,7 +258,7 @@ def targets_table(results: list[dict[str, Any]], scenarios: list[str]) -> str:
         runs = [r for r in results if r["scenario"] == scenario]
         values = target_value(runs, metric, profile)
         met = all(v is not None and v <= bound + 1e-12 for v in values)
-        digits = 3 if metric.endswith("err") else 0
+        digits = 4 if metric.endswith("err") else 0
         shown = ", ".join(_fmt(v, digits) for v in values)
         lines.append(f"| {scenario} | {metric} | {bound:g} | {shown} | {'yes' if met else 'no'} |")
     return "\n".join(lines) + "\n"
@@ -282,7 +282,12 @@ application pressure), the median delay from the true onset (chamber pressure
 crossing the application pressure) to the reported point of deviation (negative:
 the point lies before the onset, so the observation reads too low), and how many
 accepted observations the estimate needed to get and stay within ±{tol} bar (median
-over the runs that did; "never" counts the runs that did not).
+over the runs that did; "never" counts the runs that did not), and the mean absolute
+error of the estimate in force over the run's last third against the truth at each
+time (a drifting brake's truth moves; `score.py`'s `in_force_error`). A replay that
+raised is named under its table and left out of the columns. The truth of the
+realistic-chain scenarios is in the pressure sensor's scale and, for a drifting
+brake, the value at the end of the run (docs/simulator.md).
 """
 
 
