@@ -386,3 +386,43 @@ def test_semantics_j1939_forced_on_a_foreign_dbc(tmp_path: Path) -> None:
     assert dec.decode(0xC8, data, 1.0, est.store.values, est.store.times, False) is None
     assert math.isnan(est.store.values[est.store.index["accelerator_pedal"]])
     assert dec.counters.missing_values == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    frames=st.lists(
+        st.tuples(
+            st.one_of(
+                st.sampled_from([0x0C8, 0x1A0, 0x1F0, 0x2A0, 0x2B0, 0x3C0, 0x601, 0x18FEF100]),
+                st.integers(0, 0x1FFFFFFF),
+            ),
+            st.booleans(),
+            st.binary(max_size=8),
+        ),
+        max_size=40,
+    )
+)
+def test_any_frame_on_the_coach_config_is_counted_never_fatal(
+    frames: list[tuple[int, bool, bytes]],
+) -> None:
+    import foreign_layout
+
+    cfg = parse_config(foreign_layout.config_text())
+    est = Estimator(cfg.estimator)
+    dec = InputDecoder(cfg, est.store.index)
+    values, times = est.store.values, est.store.times
+    for can_id, extended, data in frames:
+        if not extended:
+            can_id &= 0x7FF
+        problem = dec.decode(can_id, data, 1.0, values, times, extended)
+        assert problem in (None, "unknown_id", "short_dlc", "out_of_range")
+    c = dec.counters
+    assert c.decoded + c.unknown_id + c.short_dlc + c.out_of_range == len(frames)
+    for name, i in est.store.index.items():
+        v = values[i]
+        if name.startswith("pressure_"):
+            assert v != v or 0.0 <= v <= 10.0  # 0..1000 kPa
+        elif name.startswith("speed_"):
+            assert v != v or 0.0 <= v <= 256.0
+        else:
+            assert v != v or math.isfinite(v)

@@ -182,6 +182,7 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
     problems: list[str] = []
     notes: list[str] = []
     max_age = config.estimator.stale_after_s
+    slow_speeds: list[float] = []
     wheels_first = sorted(
         decoder.roles.items(), key=lambda nr: not nr[0].startswith(("speed_", "pressure_"))
     )
@@ -221,6 +222,13 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
                 f"{role.label}: {rate:.1f} Hz is below the {MIN_SPEED_HZ:g} Hz the method "
                 "needs (docs/vehicles.md)"
             )
+        elif name.startswith("speed_") and rate is not None and rate < 90.0:
+            slow_speeds.append(rate)
+    if slow_speeds and config.can.resample == "hold":
+        notes.append(
+            f'wheel speeds at {min(slow_speeds):.0f} Hz: set can.resample = "linear" to '
+            "interpolate them onto the 100 Hz tick (docs/vehicles.md, Rates)"
+        )
     for msg, n in sorted(ins.short_dlc.items()):
         notes.append(f"{msg}: {group_digits(n)} frames shorter than the DBC says (ignored)")
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
