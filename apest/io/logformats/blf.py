@@ -37,8 +37,10 @@ def read(path: Path) -> Iterator[Frame | BadLine]:
             reader = can.BLFReader(fh)
             for msg in reader:
                 recno += 1
-                text = f"{msg.arbitration_id:#x} {bytes(msg.data).hex()}"
-                yield from_message(recno, text, msg, channel_number(msg.channel))
+                item = from_message(recno, "", msg, channel_number(msg.channel))
+                if type(item) is BadLine:  # the record's text, only where it is shown
+                    item = item._replace(text=f"{msg.arbitration_id:#x} {bytes(msg.data).hex()}")
+                yield item
         except Exception as exc:  # python-can's parser raises many kinds on damaged files
             yield bad(recno + 1, "", f"damaged BLF file after {recno} records: {exc!r}")
             return

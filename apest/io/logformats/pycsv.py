@@ -32,8 +32,10 @@ if TYPE_CHECKING:
     import can
 
 HEADER = "timestamp,arbitration_id,extended,remote,error,dlc,data"
-_FLAGS = ("0", "1")
-_BASE64 = re.compile(r"(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=)?")
+#: the fields after the id as they must be: flags 0 or 1, any dlc, strict base64 data
+_STRICT = re.compile(
+    r"[01],[01],[01],[^,]*,(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=)?\s*"
+)
 
 
 class CsvDialect(Dialect):
@@ -57,10 +59,10 @@ class CsvDialect(Dialect):
     def frame(self, lineno: int, line: str, msg: can.Message) -> Frame | BadLine:
         # python-can takes any flag but "1" as 0 and drops what is not base64 from the
         # data (b64decode without validate): a mangled line would give a wrong payload
-        fields = line.split(",")
-        if not all(flag in _FLAGS for flag in fields[2:5]):
-            return bad(lineno, line, "flags must be 0 or 1")
-        if not _BASE64.fullmatch(fields[6].rstrip()):
+        if _STRICT.fullmatch(line.split(",", 2)[2]) is None:  # one C call while all is well
+            fields = line.split(",")
+            if not all(flag in ("0", "1") for flag in fields[2:5]):
+                return bad(lineno, line, "flags must be 0 or 1")
             return bad(lineno, line, f"bad base64 data {fields[6].strip()[:20]!r}")
         return from_message(lineno, line, msg, "")
 

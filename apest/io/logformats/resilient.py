@@ -50,6 +50,8 @@ from apest.io.logformats.records import (
 if TYPE_CHECKING:
     import can
 
+_STANDARD, _EXTENDED = 1 << 11, 1 << 29
+
 #: lines the reader may skip in a row before it is replaced by a new one, so that the
 #: answers waiting for its next message (a file of nothing but comments) stay few
 BACKLOG = 1024
@@ -86,7 +88,9 @@ def from_message(lineno: int, text: str, msg: can.Message, channel: str) -> Fram
         if not isinstance(t, float | int) or isinstance(t, bool) or not isinstance(ident, int):
             return bad(lineno, text, f"timestamp {t!r} or id {ident!r} is not a number")
         t, ident = float(t), int(ident)
-    return classic_frame(lineno, text, t, channel, ident, extended, data)
+    if t - t == 0.0 and 0 <= ident < (_EXTENDED if extended else _STANDARD):  # finite, in range
+        return Frame(t, channel, ident, extended, data)
+    return classic_frame(lineno, text, t, channel, ident, extended, data)  # names the problem
 
 
 class Dialect:
