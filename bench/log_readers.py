@@ -5,13 +5,19 @@ default; python-can's writers for ASC, BLF, TRC and CSV, rows inserted directly
 for SQLite, apest's own lines for candump), then reads each with
 ``iter_log(path, fmt)``, counting items only (no decoding): best of ``--repeat``
 runs (3) for the time, and one run of its own under tracemalloc for the peak
-memory. Every run is a fresh interpreter, so one reader's garbage does not
-weigh on the next.
+memory. The time is the reading process's CPU time, which other work on a
+shared machine disturbs far less than the wall clock. Every run is a fresh
+interpreter, so one reader's garbage does not weigh on the next.
+
+The ``python-can`` rows read the same file with python-can's own reader alone
+(``can.ASCReader(path)`` and so on, ``can.CanutilsLogReader`` for candump,
+``can.SqliteReader``), counting its messages: the floor of what a wrapper
+around it costs.
 
 ``--against DIR`` measures a second apest source tree on the same files in the
 same run, its runs interleaved with this tree's: for instance the readers before
 a change, exported with ``git archive HEAD apest | tar -x -C DIR``. The last
-column then gives this tree's time over the other's. The figures also give the
+column gives each row's time over this tree's. The figures also give the
 time an hour of a 400 frames/s bus (1.44 M frames) would take in each format.
 
     .venv/bin/python bench/log_readers.py [--frames 100000] [--repeat 3] [--against DIR]
@@ -29,7 +35,7 @@ import sys
 import tempfile
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -117,7 +123,30 @@ CASES: dict[str, tuple[str, Callable[[Path, int], None]]] = {
 }
 
 
-def measure(fmt: str, path: Path, memory: bool) -> dict[str, float]:
+#: python-can's own reader of each format (None: it has none)
+PYTHON_CAN = {
+    "candump": "CanutilsLogReader",
+    "candump-screen-delta": None,
+    "asc": "ASCReader",
+    "blf": "BLFReader",
+    "trc": "TRCReader",
+    "csv": "CSVReader",
+    "sqlite": "SqliteReader",
+}
+
+
+def _python_can(fmt: str, path: Path) -> Iterable[object]:
+    import can
+
+    reader = getattr(can, PYTHON_CAN[fmt] or "")
+    with open(path, "rb") as fh:
+        gzipped = fh.read(2) == b"\x1f\x8b"
+    if gzipped:
+        return reader(gzip.open(path, "rt"))  # type: ignore[no-any-return]
+    return reader(path)  # type: ignore[no-any-return]
+
+
+def measure(fmt: str, path: Path, memory: bool, tree: str) -> dict[str, float]:
     """One read of ``path`` in this interpreter: items, seconds and (``memory``) peak bytes."""
     import can  # noqa: F401  imported before tracing: some readers import it on first use
 
@@ -125,20 +154,23 @@ def measure(fmt: str, path: Path, memory: bool) -> dict[str, float]:
 
     if memory:
         tracemalloc.start()
-    t0 = time.perf_counter()
-    items = sum(1 for _ in iter_log(path, fmt=fmt))
-    seconds = time.perf_counter() - t0
+    t0 = time.process_time()
+    if tree == "python-can":
+        items = sum(1 for _ in _python_can(fmt, path))
+    else:
+        items = sum(1 for _ in iter_log(path, fmt=fmt))
+    seconds = time.process_time() - t0
     peak = tracemalloc.get_traced_memory()[1] if memory else 0
     tracemalloc.stop()
     return {"items": items, "seconds": seconds, "peak": peak}
 
 
-def run(tree: Path, fmt: str, path: Path, memory: bool) -> dict[str, float]:
+def run(tree: Path | str, fmt: str, path: Path, memory: bool) -> dict[str, float]:
     """:func:`measure` in a fresh interpreter that imports apest from ``tree``."""
     cmd = [sys.executable, __file__, "--measure", fmt, str(path), "--tree", str(tree)]
     if memory:
         cmd.append("--memory")
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT if tree == "python-can" else tree)}
     out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
     result: dict[str, float] = json.loads(out)
     return result
@@ -150,45 +182,47 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--against", type=Path, help="a second apest source tree to compare")
     parser.add_argument("--measure", nargs=2, metavar=("FMT", "PATH"), help=argparse.SUPPRESS)
-    parser.add_argument("--tree", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--tree", help=argparse.SUPPRESS)
     parser.add_argument("--memory", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.measure:
         sys.path.insert(0, str(args.tree))
-        print(json.dumps(measure(args.measure[0], Path(args.measure[1]), args.memory)))
+        fmt, path = args.measure
+        print(json.dumps(measure(fmt, Path(path), args.memory, str(args.tree))))
         return
 
-    trees = {"this": ROOT}
+    trees: dict[str, Path | str] = {"this": ROOT}
     if args.against:
         trees["against"] = args.against.resolve()
+    trees["python-can"] = "python-can"
     sys.path.insert(0, str(ROOT))
     print(f"{args.frames} frames of 8 bytes per file; best of {args.repeat}; trees: {trees}")
-    header = f"{'format':<22} {'tree':<8} {'file':>8} {'items/s':>9} {'MB/s':>6} {'peak':>9}"
+    header = f"{'format':<22} {'tree':<10} {'file':>8} {'items/s':>9} {'MB/s':>6} {'peak':>9}"
     print(header + f" {'1.44 M':>7} {'ratio':>6}")
     with tempfile.TemporaryDirectory() as tmp:
         for label, (fmt, write) in CASES.items():
             path = Path(tmp) / label.replace(", ", ".")
             write(path, args.frames)
             size = path.stat().st_size
-            best = dict.fromkeys(trees, float("inf"))
+            here = {n: t for n, t in trees.items() if n != "python-can" or PYTHON_CAN[fmt]}
+            best = dict.fromkeys(here, float("inf"))
             items: dict[str, float] = {}
             for _ in range(args.repeat):
-                for name, tree in trees.items():
+                for name, tree in here.items():
                     got = run(tree, fmt, path, memory=False)
                     best[name] = min(best[name], got["seconds"])
                     items[name] = got["items"]
-            for name, tree in trees.items():
+            for name, tree in here.items():
                 peak = run(tree, fmt, path, memory=True)["peak"]
                 rate = items[name] / best[name]
                 ratio = f"{best[name] / best['this']:6.2f}" if name != "this" else ""
                 print(
-                    f"{label:<22} {name:<8} {size / 1e6:6.1f}MB {rate / 1e3:8.0f}k"
+                    f"{label:<22} {name:<10} {size / 1e6:6.1f}MB {rate / 1e3:8.0f}k"
                     f" {size / 1e6 / best[name]:6.1f} {peak / 1024:6.0f}KiB"
                     f" {HOUR_FRAMES / rate:6.1f}s {ratio}"
                 )
             path.unlink()
-    if args.against:
-        print("ratio: the other tree's time over this tree's (above 1: this tree is faster)")
+    print("ratio: the row's time over this tree's (above 1: this tree is faster)")
 
 
 if __name__ == "__main__":
