@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Generator, Iterable
+import traceback
+from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -192,8 +193,8 @@ class Estimator:
         values = self.store.values
         speeds = [values[i] for i in self._speed]
         pressures = [values[i] for i in self._press]
-        if any(x != x for x in speeds) or any(x != x for x in pressures):
-            self._raw.clear()  # a gap: the history would not be contiguous
+        if not all(map(math.isfinite, speeds)) or not all(map(math.isfinite, pressures)):
+            self._raw.clear()  # a gap (or a value no fit can use): not contiguous
             return
         torque = values[self._torque] if self._torque is not None else math.nan
         slope = values[self._slope] if self._slope is not None else math.nan
@@ -239,16 +240,19 @@ class Estimator:
             self._settle([lost] * len(self.wheels), out)
             return
         t, v, p, tq, sl = window
-        self._job = fit_steps(
-            t,
-            v,
-            p,
-            p.max(axis=1) > self._thr,
-            np.array([w.filter.estimate for w in self.wheels]),
-            self.params.onset,
-            None if np.isnan(tq).any() else tq,
-            self._driven,
-            None if np.isnan(sl).any() else sl,
+        self._job = _guarded(
+            lambda: fit_steps(
+                t,
+                v,
+                p,
+                p.max(axis=1) > self._thr,
+                np.array([w.filter.estimate for w in self.wheels]),
+                self.params.onset,
+                tq if np.isfinite(tq).all() else None,
+                self._driven,
+                sl if np.isfinite(sl).all() else None,
+            ),
+            len(self.wheels),
         )
 
     def _step(self, out: list[EventResult]) -> None:
@@ -469,6 +473,31 @@ class Estimator:
                 w.restore(state[w.name])
 
 
+def _guarded(start: Callable[[], _Job], n_wheels: int) -> _Job:
+    """The steps of the fit ``start()`` begins, with an unexpected exception turned into
+    its result: every wheel's fit fails with ``why = "error"`` and the exception's text
+    and traceback as ``detail``, so its events are dropped (``fit_error``) and the
+    estimator goes on. Defence in depth: the fit is meant never to raise (issue 17).
+    The traceback starts here, the frame that caught it, so the ticks one by one and
+    :meth:`Estimator.tick_many` give the same text."""
+    try:
+        fits: list[WheelFit | None] = yield from start()
+    except Exception as exc:  # any bug in the fit drops one event, never the estimator
+        failed = WheelFit(math.nan, math.inf, 0.0, math.nan, False, "error", _describe(exc))
+        return [failed] * n_wheels
+    return fits
+
+
+def _describe(exc: BaseException) -> str:
+    """The exception and its traceback as text, without reading source files (the core
+    does no I/O): ``ValueError: ...`` then a line per frame, innermost last."""
+    frames = traceback.StackSummary.extract(
+        traceback.walk_tb(exc.__traceback__), lookup_lines=False
+    )
+    lines = [f'  File "{f.filename}", line {f.lineno}, in {f.name}' for f in frames]
+    return "\n".join([f"{type(exc).__name__}: {exc}", *lines])
+
+
 def _drain(job: _Job) -> tuple[list[WheelFit | None], int]:
     """Run a fit to its end: its result, and how many times it yielded (ticks it spans)."""
     yields = 0
@@ -492,7 +521,7 @@ class _History:
 
     def __init__(self, est: Estimator, values: FloatArray, times: FloatArray) -> None:
         speeds, press = values[:, est._speed], values[:, est._press]
-        gap = np.isnan(speeds).any(axis=1) | np.isnan(press).any(axis=1)
+        gap = ~np.isfinite(speeds).all(axis=1) | ~np.isfinite(press).all(axis=1)
         valid: npt.NDArray[np.bool_] = np.logical_not(gap)
         n_rows = len(values)
         nan = np.full(n_rows, np.nan)

@@ -52,6 +52,9 @@ REJECT_REASONS: tuple[str, ...] = (
     "fit_flat_profile",
     "fit_short_window",
     "fit_window_lost",
+    "fit_no_fit",  # no fit for the wheel: no pressure above the threshold, or a crawl
+    # the fit raised: the estimator dropped the event (EventResult.detail says why)
+    "fit_error",
 )
 
 
@@ -61,6 +64,8 @@ class EventResult:
 
     ``accepted`` events carry the observation (``pressure_bar`` at ``t``, the
     point of deviation) and the estimate after it; rejected ones a ``reason``.
+    ``detail`` is the exception and its traceback, as text, of an event whose fit
+    raised (reason ``fit_error``), for the shell to log.
     """
 
     wheel: str
@@ -72,3 +77,4 @@ class EventResult:
     pressure_bar: float | None = None
     estimate_bar: float | None = None
     rule: int | None = None
+    detail: str | None = None

@@ -59,10 +59,6 @@ from apest.core.params import OnsetParams
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-#: added to a column's square norm: a column that is zero (a hinge that never
-#: opens) then keeps the normal equations solvable, with gain 0
-RIDGE = 1e-12
-
 
 def block_means(x: FloatArray, m: int) -> FloatArray:
     """(F4): the means of ``m`` consecutive samples along the last axis (a partial
@@ -114,8 +110,8 @@ class Columns:
     sum(hb) / sqrt(nb)) and the torque feature (-d_k tau . hb, the relative part
     along the torque direction); its *brake* share (``ng``): ub = -wb times the
     block means of the hinge's running integral, and its coordinates along qb;
-    then the products a score needs (:data:`SCALARS`): |P slip|^2 and |P brake|^2
-    (each + :data:`RIDGE`), <P slip, P brake>, <P slip, r0>, <P brake, r0>.
+    then the products a score needs (:data:`SCALARS`): |P slip|^2, |P brake|^2,
+    <P slip, P brake>, <P slip, r0>, <P brake, r0>.
     Keeping them in one array makes every number linear in a column one dot
     product (:func:`apest.core.onset_scores.profile`).
     """
@@ -396,8 +392,8 @@ class EventDesign:
         brake[on:] = self.qb_on.T @ brake[:on]
         w = self.weights
         products = entries[ns + ng :]  # SCALARS
-        products[0] = w.slip_self @ np.square(slip) + RIDGE
-        products[1] = w.brake @ np.square(brake) + RIDGE
+        products[0] = w.slip_self @ np.square(slip)
+        products[1] = w.brake @ np.square(brake)
         products[2] = w.slip_brake @ (slip[:ng] * brake)
         # each wheel's slips with its own r0 weights: one product per wheel, batched
         by_wheel = slip.reshape(ns, nw, n_cand).transpose(1, 0, 2)  # nw x ns x C

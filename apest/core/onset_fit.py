@@ -45,7 +45,7 @@ import numpy as np
 import numpy.typing as npt
 
 from apest.core.dequantize import dequantize_rows
-from apest.core.onset_design import RIDGE, Columns, EventDesign
+from apest.core.onset_design import Columns, EventDesign
 from apest.core.onset_scores import eliminate, full_fit, profile
 from apest.core.params import OnsetParams
 
@@ -315,12 +315,10 @@ def _verdicts(
 def _left_out(current: Columns) -> Columns:
     """D x B x (B + 1) trials of every wheel's column: 0, each at its theta; 1 + pos,
     with wheel pos's brake left out (its column that of a hinge that never opens:
-    zero, but for the ridge that keeps the normal equations solvable, with gain 0)."""
+    zero, with gain 0)."""
     nbr = current.entries.shape[1]
     keep = np.concatenate([np.ones((nbr, 1)), 1.0 - np.eye(nbr)], axis=1)  # B x (B + 1)
-    trials = Columns(current.entries[:, :, None] * keep, current.ns, current.ng)
-    trials.slip_slip[keep == 0.0] = RIDGE
-    return trials
+    return Columns(current.entries[:, :, None] * keep, current.ns, current.ng)
 
 
 def _curvature_variance(grid: FloatArray, ss: FloatArray, sigma2: float) -> float:

@@ -40,9 +40,31 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from apest.core.onset_design import RIDGE, SCALARS, Columns, EventDesign
+from apest.core.onset_design import SCALARS, Columns, EventDesign
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Tikhonov regularisation of the normal equations, scaled to each column: its
+#: square norm is raised by this fraction, which keeps columns that are collinear to
+#: working precision solvable (four wheels at one theta with one pressure trace:
+#: an eigenvalue of 1e-21 of the normal matrix) and moves no score by more than
+#: this fraction of what the column explains ...
+RIDGE = 1e-12
+#: ... and by this much, so that a column that is zero (a hinge that never opens)
+#: keeps them solvable, with gain 0. An absolute ridge alone (1e-12, until issue 17)
+#: biased the small columns of a hinge that opens at the end of the window: 7 % of
+#: the square norm of a brake share of 1.4e-11, enough to flip a verdict
+RIDGE_FLOOR = 1e-150
+
+
+def ridged(square_norm: FloatArray) -> FloatArray:
+    """A column's square norm as the normal equations take it (:data:`RIDGE`).
+
+    >>> ridged(np.array([0.0, 2.0])).tolist()
+    [1e-150, 2.000000000002]
+    """
+    out: FloatArray = square_norm * (1.0 + RIDGE) + RIDGE_FLOOR
+    return out
 
 
 def inverse_factor(m: list[list[float]]) -> list[list[float]] | None:
@@ -113,10 +135,10 @@ def full_fit(des: EventDesign, cols: Columns) -> tuple[FloatArray, FloatArray]:
     brake = cols.brake.sum(axis=1).T  # C x ng: the brake column, all wheels' shares
     m = np.empty((n_cand, nbr + 1, nbr + 1))
     m[:, :nbr, :nbr] = (slips * w.slip_cross) @ slips.transpose(0, 2, 1)
-    m[:, np.arange(nbr), np.arange(nbr)] = cols.slip_slip.T
+    m[:, np.arange(nbr), np.arange(nbr)] = ridged(cols.slip_slip.T)
     slip_brake = (slips[:, :, : des.ng] * w.slip_brake) @ brake[:, :, None]  # C x B x 1
     m[:, :nbr, nbr] = m[:, nbr, :nbr] = slip_brake[:, :, 0]
-    m[:, nbr, nbr] = np.square(brake) @ w.brake + RIDGE
+    m[:, nbr, nbr] = ridged(np.square(brake) @ w.brake)
     b = np.empty((n_cand, nbr + 1))
     b[:, :nbr] = cols.slip_r0.T
     b[:, nbr] = cols.brake_r0.sum(axis=0)
@@ -174,7 +196,7 @@ def eliminate(des: EventDesign, current: Columns, pos: int) -> Elimination:
     slip_for_slip = slips * w.slip_cross  # a product with a candidate's slip
     slip_for_brake = slips[:, :ng] * w.slip_brake  # ... with a candidate's brake share
     m = slip_for_slip @ slips.T  # the other slips' normal matrix
-    m.flat[:: nf + 1] = current.slip_slip[others]  # its diagonal: their own squares
+    m.flat[:: nf + 1] = ridged(current.slip_slip[others])  # its diagonal: their own squares
     white = whiten(m)
     white_b = white @ current.slip_r0[others]
     u = white.T @ white_b
@@ -207,8 +229,10 @@ def profile(cand: Columns, elim: Elimination) -> FloatArray:
     nf = elim.nf
     linear = elim.rows @ cand.entries + elim.offsets[:, None]
     z = linear[: 2 * nf].reshape(2, nf, linear.shape[1])  # z_slip, z_brake
-    # a = s - z'z for (h, h), (h, g), (g, g)
-    a_hh, a_hg, a_gg = linear[2 * nf : 2 * nf + 3] - (z[[0, 0, 1]] * z[[0, 1, 1]]).sum(axis=1)
+    s_hh, s_hg, s_gg = linear[2 * nf : 2 * nf + 3]
+    # a = s - z'z: z_slip.z_slip, z_slip.z_brake, z_brake.z_brake
+    zz = (z[[0, 0, 1]] * z[[0, 1, 1]]).sum(axis=1)
+    a_hh, a_hg, a_gg = ridged(s_hh) - zz[0], s_hg - zz[1], ridged(s_gg) - zz[2]
     c_h, c_g = linear[2 * nf + 3 :]
     det = a_hh * a_gg - a_hg * a_hg
     k_h = (a_gg * c_h - a_hg * c_g) / det

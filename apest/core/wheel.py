@@ -470,11 +470,17 @@ class WheelEstimator:
     def resolve(
         self, events: list[EventResult], fit: WheelFit | None, out: list[EventResult]
     ) -> None:
-        """Settle events taken from :attr:`pending` with the event fit's result."""
+        """Settle events taken from :attr:`pending` with the event fit's result (a fit
+        that raised drops them as ``fit_error``, its ``detail`` carried along)."""
         for ev in events:
             if fit is None or not fit.ok:
                 why = "no_fit" if fit is None else fit.why
-                out.append(replace(ev, accepted=False, reason=f"fit_{why}", estimate_bar=None))
+                detail = (fit.detail or None) if fit is not None else None
+                out.append(
+                    replace(
+                        ev, accepted=False, reason=f"fit_{why}", estimate_bar=None, detail=detail
+                    )
+                )
             else:
                 self._observe(replace(ev, t=fit.t_cross, pressure_bar=fit.theta), fit.variance, out)
 
