@@ -9,6 +9,7 @@ gives the estimates the live daemon gave.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 
@@ -62,6 +63,7 @@ class Engine:
         self.t_start: float | None = None
         self.overruns = 0
         self.bus_errors = 0
+        self.fit_errors = 0  # events dropped because their fit raised (APEST_Status.FitErrors)
         #: ``can.resample = "linear"``: frames go to the resampler, which fills the store as
         #: of ``resample_delay`` before each tick (apest.core.resample); None: held
         self.resampler: Resampler | None = None
@@ -102,6 +104,7 @@ class Engine:
         if self.t_start is None:
             self.t_start = t
         events = self.estimator.tick(t)
+        self.fit_errors += sum(1 for e in events if e.reason == "fit_error")
         k = self.estimator.ticks
         frames: list[Published] = []
         if k % self._every_estimate == 0:
@@ -133,6 +136,9 @@ class Engine:
         marks = Marks.of(est) if at_row is not None else None
         events = est.tick_many(t, values, times, marks)
         k1 = est.ticks
+        fit_errors = self.fit_errors  # before the block; then by row, as tick() counts
+        error_rows = [r for r, evs in events for e in evs if e.reason == "fit_error"]
+        self.fit_errors += len(error_rows)
 
         def multiples(every: int) -> int:
             return k1 // every - k0 // every
@@ -156,8 +162,10 @@ class Engine:
                     out.append(self._estimate_frame(w, snap, stale))
             if on_status[i]:
                 at_row(i)
+                self.fit_errors = fit_errors + bisect.bisect_right(error_rows, i)
                 out.append(self.status_frame(float(t[i])))
             frames.append((i, out))
+        self.fit_errors = fit_errors + len(error_rows)
         return events, published, frames
 
     def estimate_frames(self) -> list[Published]:
@@ -207,5 +215,6 @@ class Engine:
                 "StaleInputs": stale,
                 "MissingInputs": missing,
                 "BusErrors": self.bus_errors,
+                "FitErrors": self.fit_errors,
             }
         )

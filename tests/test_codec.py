@@ -348,11 +348,12 @@ def test_status_frame_decodes() -> None:
             "StaleInputs": 3,
             "MissingInputs": 8,
             "BusErrors": 255,
+            "FitErrors": 20,
         }
     )
     assert can_id == 0x18FF2F80
     d = DB.get_message_by_name("APEST_Status").decode(data)
-    # counters saturate at 250, below the J1939 no-value range of 8-bit fields
+    # counters saturate at 250, below the J1939 no-value range of 8-bit fields (13 for 4-bit)
     assert d == {
         "Uptime": 1234,
         "TickOverruns": 5,
@@ -360,6 +361,7 @@ def test_status_frame_decodes() -> None:
         "StaleInputs": 3,
         "MissingInputs": 8,
         "BusErrors": 250,
+        "FitErrors": 13,
     }
 
 

@@ -390,6 +390,16 @@ class Daemon:
             self._send(out)
         if events:
             self.reporter.events(engine, events)
+            for e in events:
+                if e.reason == "fit_error":  # a bug in the event fit: the event was dropped
+                    self.log.error(
+                        "fit_error",
+                        wheel=e.wheel,
+                        t=round(e.t, 3),
+                        t_start=round(e.t_start, 3),
+                        t_end=round(e.t_end, 3),
+                        traceback=e.detail,
+                    )
 
     def _catch_up(self, t: float, events: list[EventResult], out: dict[int, bytes]) -> None:
         """One core tick at ``t``; its events and frames join this tick's."""

@@ -58,7 +58,9 @@ def build_report(
                 for e in obs
             ],
             "rejected_events": [
-                {"t": e.t, "reason": e.reason, "t_start": e.t_start, "t_end": e.t_end} for e in rej
+                {"t": e.t, "reason": e.reason, "t_start": e.t_start, "t_end": e.t_end}
+                | ({"error": e.detail} if e.detail else {})  # fit_error: the exception
+                for e in rej
             ],
             "published_bar": round(w.filter.estimate, 6),
             "spread_bar": round(w.filter.spread, 6),
