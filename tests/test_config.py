@@ -332,3 +332,54 @@ def test_estimator_params_defaults_match_the_default_profile_where_documented() 
     # the core's plain defaults are what the default profile builds on
     assert EstimatorParams().derivative == DEFAULT.derivative
     assert EstimatorParams().weco.rules == DEFAULT.weco.rules
+
+
+# -- any vehicle's bus (issue 18) -----------------------------------------------------
+
+
+def test_dbc_may_be_one_file_a_list_or_the_builtin(tmp_path: Path) -> None:
+    for name in ("a.dbc", "b.dbc"):
+        (tmp_path / name).write_text('VERSION ""\n')
+    p = tmp_path / "apest.toml"
+    p.write_text('[can]\ndbc = "a.dbc"\n')
+    assert load_config(p).dbc_paths() == (tmp_path / "a.dbc",)
+    p.write_text('[can]\ndbc = ["a.dbc", "b.dbc"]\n')
+    cfg = load_config(p)
+    assert cfg.can.dbc == ("a.dbc", "b.dbc")
+    assert cfg.dbc_paths() == (tmp_path / "a.dbc", tmp_path / "b.dbc")
+    assert cfg.dbc_path() == tmp_path / "a.dbc"
+    p.write_text('[can]\ndbc = ""\n')
+    assert load_config(p).dbc_paths() == (BUILTIN_DBC,)
+    assert _error('[can]\ndbc = ["a.dbc", " "]\n') == (
+        'can.dbc = ["a.dbc", " "]: each entry must name a file'
+    )
+    assert _error("[can]\ndbc = 3\n") == "can.dbc = 3: must be a list"
+
+
+@pytest.mark.parametrize(
+    "text,expected",
+    [
+        (
+            '[wheels.FL]\nspeed_unit = "furlong/fortnight"\n',
+            'wheels.FL.speed_unit = "furlong/fortnight": unknown speed unit (known: km/h,',
+        ),
+        ('[wheels.RR]\npressure_unit = "atm"\n', 'wheels.RR.pressure_unit = "atm": unknown'),
+        ('[can]\nsemantics = "canopen"\n', 'can.semantics = "canopen": must be one of'),
+    ],
+)
+def test_units_and_semantics_are_checked(text: str, expected: str) -> None:
+    assert _error(text).startswith(expected)
+
+
+def test_units_are_matched_without_case_or_spaces() -> None:
+    cfg = parse_config('[wheels.FL]\nspeed_unit = "KM / H"\npressure_unit = "kPa"\n')
+    assert (cfg.wheels["FL"].speed_unit, cfg.wheels["FL"].pressure_unit) == ("KM / H", "kPa")
+
+
+def test_several_wheels_may_share_one_pressure() -> None:
+    text = "".join(
+        f'[wheels.{w}]\npressure = "EBS_BrakePressures.BrakePressureFL"\n'
+        for w in ("FL", "FR", "RL", "RR")
+    )
+    cfg = parse_config(text)
+    assert {w.pressure for w in cfg.wheels.values()} == {"EBS_BrakePressures.BrakePressureFL"}

@@ -331,3 +331,41 @@ def test_j1939_drive_from_a_gzipped_asc_file(drive: dict[str, Any]) -> None:
     assert {w: v[:4] for w, v in _outcome(ours).items()} == {
         w: v[:4] for w, v in _outcome(ref).items()
     }
+
+
+# -- which DBCs the J1939 codes apply to (issue 18) -------------------------------------
+
+
+def test_a_copy_of_the_j1939_dbc_keeps_the_j1939_codes(tmp_path: Path) -> None:
+    """docs/j1939.md asks for a copy of dbc/j1939.dbc with the EBS's message added: every id
+    of it is 29-bit, so its no-value codes stay J1939's, with either match."""
+    copy = tmp_path / "my_truck.dbc"
+    copy.write_bytes(J1939_DBC.read_bytes())
+    for match in ("id", "pgn"):
+        cfg = parse_config(f'preset = "j1939"\n[can]\ndbc = "{copy}"\nmatch = "{match}"\n')
+        est = Estimator(cfg.estimator, [n for n, r in cfg.inputs.items() if r])
+        dec = InputDecoder(cfg, est.store.index)
+        speeds = (0xFB00).to_bytes(2, "little") + (32 * 256).to_bytes(2, "little") + bytes(4)
+        assert dec.decode(0x08FE6E0B, speeds, 1.0, est.store.values, est.store.times) is None
+        assert math.isnan(est.store.values[est.store.index["speed_FL"]])
+        assert est.store.values[est.store.index["speed_FR"]] == 32.0
+        assert dec.counters.missing_values == 1 and dec.counters.out_of_range == 0
+
+
+def test_a_dbc_with_11_bit_ids_does_not_get_the_j1939_codes(tmp_path: Path) -> None:
+    """The same HRW message moved to an 11-bit id: its [min, max] decides there, not J1939's
+    codes (0xFB00 is above the DBC's 250.996 km/h: out of range, counted as an error)."""
+    text = J1939_DBC.read_text(encoding="latin-1").replace("BO_ 2298375691 HRW:", "BO_ 1200 HRW:")
+    (tmp_path / "gateway.dbc").write_text(text, encoding="latin-1")
+    cfg = parse_config(
+        f'preset = "j1939"\n[can]\ndbc = "{tmp_path / "gateway.dbc"}"\nmatch = "id"\n'
+    )
+    est = Estimator(cfg.estimator, [n for n, r in cfg.inputs.items() if r])
+    dec = InputDecoder(cfg, est.store.index)
+    speeds = (0xFAFF).to_bytes(2, "little") + bytes(6)
+    assert dec.decode(1200, speeds, 1.0, est.store.values, est.store.times, False) is None
+    assert est.store.values[est.store.index["speed_FL"]] == 0xFAFF / 256
+    assert dec.decode(1200, bytes(8), 1.0, est.store.values, est.store.times, True) == "unknown_id"
+    over = (0xFB00).to_bytes(2, "little") + bytes(6)
+    assert dec.decode(1200, over, 2.0, est.store.values, est.store.times, False) == "out_of_range"
+    assert dec.counters.out_of_range == 1 and dec.counters.missing_values == 0
