@@ -353,9 +353,12 @@ def test_a_copy_of_the_j1939_dbc_keeps_the_j1939_codes(tmp_path: Path) -> None:
 
 
 def test_a_dbc_with_11_bit_ids_does_not_get_the_j1939_codes(tmp_path: Path) -> None:
-    """The same HRW message moved to an 11-bit id: its [min, max] decides there, not J1939's
-    codes (0xFB00 is above the DBC's 250.996 km/h: out of range, counted as an error)."""
+    """A gateway's DBC, not declared J1939, with the HRW message on an 11-bit id: its [min,
+    max] decides there, not J1939's codes (0xFB00 is above the DBC's 250.996 km/h: out of
+    range, counted as an error)."""
     text = J1939_DBC.read_text(encoding="latin-1").replace("BO_ 2298375691 HRW:", "BO_ 1200 HRW:")
+    text = text.replace('BA_ "ProtocolType" "J1939";', "").replace('"J1939PG";', '"StandardCAN";')
+    assert "J1939PG;" not in text
     (tmp_path / "gateway.dbc").write_text(text, encoding="latin-1")
     cfg = parse_config(
         f'preset = "j1939"\n[can]\ndbc = "{tmp_path / "gateway.dbc"}"\nmatch = "id"\n'
