@@ -52,10 +52,10 @@ FORMATS: dict[str, LogFormat] = {
             "candump screen output with -td timestamps (summed from 0)",
             screen.read_delta,
         ),
-        LogFormat("asc", "Vector ASC (CANoe, CANalyzer, python-can), via python-can", asc.read),
+        LogFormat("asc", "Vector ASC of CANoe, CANalyzer, python-can (via python-can)", asc.read),
         LogFormat("blf", "Vector BLF binary logging format (via python-can)", blf.read),
-        LogFormat("trc", "PEAK TRC, versions 1.0 to 2.1, via python-can", trc.read),
-        LogFormat("csv", "python-can CSV (can.CSVWriter), via python-can", pycsv.read),
+        LogFormat("trc", "PEAK TRC, versions 1.0 to 2.1 (via python-can)", trc.read),
+        LogFormat("csv", "python-can CSV of can.CSVWriter (via python-can)", pycsv.read),
         LogFormat("sqlite", "python-can SQLite database (can.SqliteWriter)", sqlitelog.read),
     )
 }
