@@ -148,8 +148,13 @@ class FlakyBus(can.BusABC):  # type: ignore[misc]
         super().shutdown()
 
 
-def test_send_faults_are_counted_retried_and_keep_the_estimates(tmp_path: Path) -> None:
+def test_send_faults_are_counted_retried_and_keep_the_estimates(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from apest.daemon import service
     from apest.daemon.state import fingerprint
+
+    monkeypatch.setattr(service, "BUS_RECOVERED_AFTER_S", 1.0)
 
     write_state(tmp_path, fingerprint(load_config()))
     failing = threading.Event()

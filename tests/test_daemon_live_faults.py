@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+from collections.abc import Generator
 from pathlib import Path
 from typing import Any
 
@@ -171,25 +172,50 @@ def test_fault_injection_is_parsed_and_a_bad_value_refused(tmp_path: Path) -> No
     assert json.loads(d.state.path.read_text())["wheels"]["FL"]["count"] == 9
 
 
-def test_arm_fit_error_swaps_the_nth_fit_only() -> None:
+def test_arm_fit_error_raises_inside_the_nth_fit_only() -> None:
+    """The fault is raised where the fit is paused, so the core's guard around the
+    fit sees it as it would see a bug in the fit."""
+
+    def fit() -> Generator[None, None, list[str]]:
+        yield
+        yield
+        return ["ok"]
+
+    def guarded() -> Generator[None, None, list[str]]:  # the core's guard, in small
+        try:
+            return (yield from fit())
+        except Exception as exc:
+            return ["failed", str(exc)]
+
     class Est:
         def __init__(self) -> None:
             self._job: Any = None
-            self.launches = 0
 
         def _launch(self) -> None:
-            self.launches += 1
-            self._job = iter([1, 2])
+            self._job = guarded()
+
+    def run(job: Generator[None, None, list[str]]) -> list[str]:
+        while True:
+            try:
+                next(job)
+            except StopIteration as done:
+                return list(done.value)
 
     est = Est()
     arm_fit_error(est, 2)
     est._launch()
-    assert next(est._job) == 1
+    assert run(est._job) == ["ok"]
     est._launch()
-    with pytest.raises(InjectedFault, match="fit 2"):
-        next(est._job)
+    assert run(est._job) == ["failed", "injected fault in braking-event fit 2 (APEST_FAULT_INJECT)"]
     est._launch()
-    assert next(est._job) == 1 and est.launches == 3
+    assert run(est._job) == ["ok"]
+
+    unguarded = Est()  # nothing guards the fit: the fault propagates
+    unguarded._launch = lambda: setattr(unguarded, "_job", fit())  # type: ignore[method-assign]
+    arm_fit_error(unguarded, 1)
+    unguarded._launch()
+    with pytest.raises(InjectedFault):
+        run(unguarded._job)
 
 
 frame = st.tuples(
@@ -231,3 +257,25 @@ def test_no_burst_of_frames_crashes_a_tick_or_moves_a_learned_estimate(
     for w in d.engine.estimator.wheels:
         assert w.filter.count == LEARNED[w.name]["count"]
         assert w.filter.estimate == LEARNED[w.name]["estimate"]
+
+
+def test_an_exception_in_a_fit_drops_its_events_and_the_daemon_goes_on(tmp_path: Path) -> None:
+    import synthlog
+    from test_daemon_support import play, read_log
+
+    from apest.core import estimator
+
+    if "fit_error" not in Path(estimator.__file__).read_text():
+        pytest.skip("the core's fit_error handling is not built yet (apest/core/estimator.py)")
+    log = tmp_path / "drive.log"
+    synthlog.write(log, synthlog.Drive(events=2, quiet_s=4.0, noise_kmh=0.1))
+    env = {"APEST_FAULT_INJECT": "fit_error=1"}
+    with running_daemon(tmp_path / "state", env=env) as run:
+        play(run.channel, read_log(log))
+        wait_for(lambda: len(run.log.events("observation_accepted")) >= 1, timeout=60, what="more")
+    rejected = run.log.events("event_rejected")
+    first = [e for e in rejected if e["reason"] == "fit_error"]
+    assert {e["wheel"] for e in first} == {"FL", "FR", "RL", "RR"}  # the first fit's events
+    assert first[0]["detail"].startswith("InjectedFault: injected fault in braking-event fit 1")
+    assert run.log.events("fault_injection_armed")[0]["faults"] == {"fit_error": 1.0}
+    assert run.daemon.engine.estimator.wheels[0].filter.count >= 1  # and it went on learning

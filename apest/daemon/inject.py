@@ -3,9 +3,9 @@
 ``APEST_FAULT_INJECT`` in the daemon's environment, read once at start, arms
 faults that cannot be caused from outside the process:
 
-- ``fit_error=N``: the N-th braking-event fit of this process raises
-  :class:`InjectedFault` (the core drops that fit's events with reason
-  ``fit_error`` and goes on);
+- ``fit_error=N``: an :class:`InjectedFault` is raised inside the N-th
+  braking-event fit of this process (the core drops that fit's events with
+  reason ``fit_error`` and goes on);
 - ``save_pause_s=S``: every state save pauses S seconds with half of its
   temporary file written, so that a ``kill -9`` lands in the middle of a save.
 
@@ -58,16 +58,27 @@ def parse_faults(text: str) -> dict[str, float]:
     return out
 
 
-def _raising(n: int) -> Generator[None, None, Any]:
-    raise InjectedFault(f"injected fault in braking-event fit {n} ({ENV})")
-    yield  # pragma: no cover - makes this a generator
+def _faulty(job: Generator[None, None, Any], n: int) -> Generator[None, None, Any]:
+    """``job``'s steps, with an :class:`InjectedFault` thrown into it at its first
+    suspension, i.e. raised inside the fit where it was paused, as a bug there would
+    be; whatever guards the fit (or nothing: then it propagates) deals with it."""
+    try:
+        next(job)  # the fit's first step: it is now paused inside the fit
+    except StopIteration as done:
+        return done.value  # finished in one step: nothing to throw into
+    try:
+        job.throw(InjectedFault(f"injected fault in braking-event fit {n} ({ENV})"))
+    except StopIteration as done:
+        return done.value  # the fit's guard turned the exception into its result
+    yield  # it caught the exception and paused again: go on with it
+    return (yield from job)
 
 
 def arm_fit_error(estimator: Any, nth: int) -> None:
     """Make the ``nth`` event fit that ``estimator`` starts raise on its first step.
 
     The estimator starts a fit by ``_launch`` setting its ``_job`` (the fit's
-    steps); the wrapper lets it, then swaps the N-th job for one that raises.
+    steps); the wrapper lets it, then wraps the N-th job in :func:`_faulty`.
     """
     launch = estimator._launch
     launched = [0]
@@ -77,6 +88,6 @@ def arm_fit_error(estimator: Any, nth: int) -> None:
         if estimator._job is not None:
             launched[0] += 1
             if launched[0] == nth:
-                estimator._job = _raising(nth)
+                estimator._job = _faulty(estimator._job, nth)
 
     estimator._launch = wrapped

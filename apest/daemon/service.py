@@ -51,8 +51,9 @@ from apest.logsetup import get_logger
 CHECK_EVERY = 10
 #: while a bus outage lasts, one ``bus_error`` line per this many seconds
 BUS_LOG_EVERY_S = 60.0
-#: an outage is over once frames have been sent this long without a fault
-BUS_RECOVERED_AFTER_S = 2.0
+#: an outage is over once frames have been sent this long without a fault (a bus that
+#: passes some frames and refuses others, e.g. a full transmit queue, stays one outage)
+BUS_RECOVERED_AFTER_S = 10.0
 #: apest yields an output id for this long (plus up to YIELD_JITTER_S, at random, so
 #: two instances that yielded together do not come back together) after another
 #: sender's last frame on it
