@@ -56,12 +56,14 @@ CHAIN_EFFECTS = (
 PROFILES = ("thesis", "default")
 #: issue 17's targets for the default profile: (scenario, metric, at most); metrics per
 #: wheel over the seeds: "mean_abs_err" of the final estimate, "late_err" of the estimate
-#: in force over the run's last third; per run: "false" observations, "raised" replays
+#: in force over the run's last third ("late_err_drifting": of the drifting wheel of each
+#: run, one value); per run: "false" observations, "raised" replays
 TARGETS: tuple[tuple[str, str, float], ...] = (
     ("realistic_chain", "mean_abs_err", 0.02),
     ("realistic_chain", "false", 0.0),
     ("realistic_chain", "raised", 0.0),
     ("drifting_brake", "late_err", 0.012),
+    ("drifting_brake", "late_err_drifting", 0.012),
     ("load_change", "mean_abs_err", 0.01),
     ("single_wheel", "mean_abs_err", 0.01),
     ("hilly_engine_brake", "mean_abs_err", 0.02),
@@ -126,6 +128,7 @@ def run_one(task: Task) -> dict[str, Any]:
         truth = write_outputs(scenario, seed, log, truth_path, duration, holdout=holdout)
         out["sim_s"] = time.perf_counter() - t0
         out["sim_duration_s"] = truth["duration_s"]
+        out["drift_wheel"] = truth.get("chain", {}).get("drift", {}).get("wheel")
         for name in variants:
             t0 = time.perf_counter()
             try:
@@ -226,6 +229,15 @@ def target_value(runs: list[dict[str, Any]], metric: str, profile: str) -> list[
         return [float(sum(1 for r in runs if profile in r["raised"]))]
     if metric == "false":
         return [max((float(sum(w.false for w in s.wheels.values())) for s in scores), default=None)]
+    if metric == "late_err_drifting":
+        late = [
+            r["scores"][profile].wheels[r["drift_wheel"]].late_error
+            for r in runs
+            if profile in r["scores"] and r.get("drift_wheel")
+        ]
+        if not late or any(v is None for v in late):
+            return [None]
+        return [statistics.mean(float(v) for v in late if v is not None)]
     out: list[float | None] = []
     for w in WHEELS:
         ws = [s.wheels[w] for s in scores]
@@ -245,7 +257,8 @@ def targets_table(results: list[dict[str, Any]], scenarios: list[str]) -> str:
         "",
         "Per wheel FL, FR, RL, RR over the seeds: *mean_abs_err* of the final estimate, "
         "*late_err* of the estimate in force over the run's last third against the truth "
-        "at each time; per run: the most *false* observations (all wheels) of any run, and "
+        "at each time (*late_err_drifting*: of each run's drifting wheel, one mean over the "
+        "seeds); per run: the most *false* observations (all wheels) of any run, and "
         "how many replays *raised* (did not exit 0). – : a run ended without an estimate "
         "or no replay finished.",
         "",
