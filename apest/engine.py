@@ -76,19 +76,21 @@ class Engine:
             self._arrived_v = [math.nan] * len(names)
             self._arrived_t = [math.nan] * len(names)
 
-    def on_frame(self, can_id: int, data: bytes, t: float, extended: bool = True) -> str | None:
-        """Decode one received frame (an 11-bit id if not ``extended``) into the signal
-        store, or the resampler; return its problem or None."""
+    def on_frame(
+        self, can_id: int, data: bytes, t: float, extended: bool = True, fd: bool = False
+    ) -> str | None:
+        """Decode one received frame (an 11-bit id if not ``extended``; CAN FD if ``fd``)
+        into the signal store, or the resampler; return its problem or None."""
         if self.resampler is None:
             return self.decoder.decode(
-                can_id, data, t, self.store.values, self.store.times, extended
+                can_id, data, t, self.store.values, self.store.times, extended, fd
             )
         dec = self.decoder.lookup(can_id, extended)
         arrived_v, arrived_t = self._arrived_v, self._arrived_t
         if dec is not None:
             for i, _ in dec.targets:
                 arrived_t[i] = math.nan  # what the frame does not write stays NaN
-        problem = self.decoder.decode(can_id, data, t, arrived_v, arrived_t, extended)
+        problem = self.decoder.decode(can_id, data, t, arrived_v, arrived_t, extended, fd)
         if dec is not None:
             push = self.resampler.push
             for i, _ in dec.targets:

@@ -230,8 +230,9 @@ def test_same_on_hostile_logs(drive: Path, tmp_path: Path, seed: int) -> None:
     p.write_bytes(_hostile(_lines(drive), seed))
     report = _check_same(p, tmp_path)
     dec = report["decode"]
-    assert report["bad_lines"] > 20
+    assert report["bad_lines"] > 15
     assert dec["short_dlc"] > 0 and dec["unknown_id"] > 0 and dec["missing_values"] > 0
+    assert dec["fd_mismatch"] > 0  # CAN FD frames of a classic message's id: never decoded
 
 
 def test_same_with_out_of_range_values_and_pgn_matching(drive: Path, tmp_path: Path) -> None:

@@ -68,12 +68,19 @@ def test_garbage_fd_remote_and_error_lines_are_counted_and_change_nothing(
         if i % 500 == 250:
             noisy.append(junk[(i // 500) % len(junk)])
     inserted = len(noisy) - len(lines)
-    short = sum(1 for i in range(len(lines)) if i % 500 == 250 and (i // 500) % len(junk) == 1)
+
+    def count(kind: int) -> int:
+        return sum(
+            1 for i in range(len(lines)) if i % 500 == 250 and (i // 500) % len(junk) == kind
+        )
+
+    short, fd = count(1), count(2)  # frames: the decoder counts them, and decodes neither
     code, report, err = _replay(_write(tmp, "noisy.log", noisy), tmp / "noisy.json")
     assert code == 0, err
-    assert report["bad_lines"] == inserted - short
+    assert report["bad_lines"] == inserted - short - fd
     assert report["decode"]["short_dlc"] == short
-    assert report["frames"] == ref["frames"] + short
+    assert report["decode"]["fd_mismatch"] == fd > 0  # a CAN FD frame of a classic message
+    assert report["frames"] == ref["frames"] + short + fd
     assert "bad lines skipped" in err
     assert _outcome(report) == _outcome(ref)
 

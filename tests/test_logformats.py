@@ -19,7 +19,7 @@ T0 = 1_700_000_000.0
 
 
 def _messages() -> list[can.Message]:
-    """Four data frames, then one remote, one error and one CAN FD frame."""
+    """Four classic data frames, then one remote, one error and one CAN FD frame."""
     data = [
         can.Message(
             timestamp=T0 + i * 0.01,
@@ -98,18 +98,21 @@ def test_python_can_files_read_back_the_data_frames(tmp_path: Path, fmt: str) ->
     assert detect_format(path) == fmt
     items = list(iter_log(path))
     frames = _frames(items)
-    assert [(f.can_id, f.extended, f.data) for f in frames] == [
-        (0x18FF100B, True, bytes([0, 2, 3, 4, 5, 6, 7, 8])),
-        (0x18FF100B, True, bytes([1, 2, 3, 4, 5, 6, 7, 8])),
-        (0x18FF100B, True, bytes([2, 2, 3, 4, 5, 6, 7, 8])),
-        (0x123, False, b"\x01\x02"),
+    # python-can's TRC writer drops remote, error and FD frames instead of writing them
+    fd = [] if fmt == "trc" else [(0x18FF100B, True, bytes(12), True)]
+    assert [(f.can_id, f.extended, f.data, f.fd) for f in frames] == [
+        (0x18FF100B, True, bytes([0, 2, 3, 4, 5, 6, 7, 8]), False),
+        (0x18FF100B, True, bytes([1, 2, 3, 4, 5, 6, 7, 8]), False),
+        (0x18FF100B, True, bytes([2, 2, 3, 4, 5, 6, 7, 8]), False),
+        (0x123, False, b"\x01\x02", False),
+        *fd,
     ]
     # ASC keeps the file's own seconds since the start of the measurement
     start = 0.0 if fmt == "asc" else T0
-    assert [f.t - start for f in frames] == pytest.approx([0.0, 0.01, 0.02, 0.05], abs=1e-6)
+    stamps = [0.0, 0.01, 0.02, 0.05] + ([] if fmt == "trc" else [0.08])
+    assert [f.t - start for f in frames] == pytest.approx(stamps, abs=1e-6)
     unsupported = sorted(b.reason.split()[0] for b in _bad(items) if b.category == "unsupported")
-    # python-can's TRC writer drops remote, error and FD frames instead of writing them
-    expected = [] if fmt == "trc" else ["CAN", "error", "remote"]
+    expected = [] if fmt == "trc" else ["error", "remote"]
     assert unsupported == expected
     assert not [b for b in _bad(items) if b.category == "malformed"]
 
@@ -126,7 +129,7 @@ def test_same_frames_as_python_can_reader(tmp_path: Path, fmt: str) -> None:
     theirs = [
         (round(m.timestamp, 6), m.arbitration_id, bytes(m.data))
         for m in reader(path)
-        if not (m.is_remote_frame or m.is_error_frame or m.is_fd or len(m.data) > 8)
+        if not (m.is_remote_frame or m.is_error_frame)
     ]
     ours = [(round(f.t, 6), f.can_id, f.data) for f in _frames(list(iter_log(path)))]
     assert ours == theirs
@@ -169,7 +172,8 @@ def test_candump_l(tmp_path: Path) -> None:
     items = list(iter_log(path))
     assert items[0] == Frame(T0, "can0", 0x18FF100B, True, bytes(range(1, 9)))
     assert items[1] == Frame(T0 + 0.01, "can0", 0x123, False, b"")
-    assert [x.category for x in items[2:5] if isinstance(x, BadLine)] == ["unsupported"] * 3
+    assert [x.category for x in items[2:5] if isinstance(x, BadLine)] == ["unsupported"] * 2
+    assert items[3] == Frame(T0 + 0.03, "can0", 0x123, False, b"\x00\x11", True)  # ##1 flags
     assert isinstance(items[5], Frame) and items[5].data == bytes(range(1, 9))
 
 
@@ -193,15 +197,15 @@ def _screen(tmp_path: Path, stamps: list[str]) -> list[Frame | BadLine]:
 
 def _check_screen(items: list[Frame | BadLine]) -> list[float]:
     frames = _frames(items)
-    assert [(f.can_id, f.data) for f in frames] == [
-        (0x18FCF200, bytes([0xE1] + [0xFF] * 7)),
-        (0x123, b"\x01\x02"),
-        (0x321, b"\x0a\x0b\x0c"),
-        (0x322, b"\x0d"),
+    assert [(f.can_id, f.data, f.fd) for f in frames] == [
+        (0x18FCF200, bytes([0xE1] + [0xFF] * 7), False),
+        (0x123, b"\x01\x02", False),
+        (0x123, bytes.fromhex("00112233445566778899AABB"), True),
+        (0x321, b"\x0a\x0b\x0c", False),
+        (0x322, b"\x0d", False),
     ]
     assert [b.reason for b in _bad(items)] == [
         "remote frame (carries no data)",
-        "CAN FD frame (not used by apest)",
         "error frame (bus error report, not data)",
     ]
     return [f.t for f in frames]
@@ -211,14 +215,14 @@ def test_candump_screen_absolute(tmp_path: Path) -> None:
     stamps = [f"{T0 + i * 0.01:.6f}" for i in range(len(SCREEN_LINES))]
     times = _check_screen(_screen(tmp_path, stamps))
     assert detect_format(tmp_path / "screen.txt") == "candump-screen"
-    assert times == pytest.approx([T0, T0 + 0.01, T0 + 0.05, T0 + 0.06])
+    assert times == pytest.approx([T0, T0 + 0.01, T0 + 0.03, T0 + 0.05, T0 + 0.06])
 
 
 def test_candump_screen_zero_based(tmp_path: Path) -> None:
     stamps = [f"{i * 0.01:010.6f}" for i in range(len(SCREEN_LINES))]
     times = _check_screen(_screen(tmp_path, stamps))
     assert detect_format(tmp_path / "screen.txt") == "candump-screen"
-    assert times == pytest.approx([0.0, 0.01, 0.05, 0.06])
+    assert times == pytest.approx([0.0, 0.01, 0.03, 0.05, 0.06])
 
 
 def test_candump_screen_delta_is_accumulated(tmp_path: Path) -> None:
@@ -233,8 +237,8 @@ def test_candump_screen_delta_is_accumulated(tmp_path: Path) -> None:
     ]
     times = _check_screen(_screen(tmp_path, deltas))
     assert detect_format(tmp_path / "screen.txt") == "candump-screen-delta"
-    # remote, FD and error frames still advance the clock
-    assert times == pytest.approx([0.0, 0.01, 1.0126, 1.0126], abs=1e-9)
+    # remote and error frames still advance the clock
+    assert times == pytest.approx([0.0, 0.01, 0.0125, 1.0126, 1.0126], abs=1e-9)
 
 
 def test_candump_screen_delta_sum_has_no_float_drift(tmp_path: Path) -> None:
@@ -249,7 +253,7 @@ def test_candump_screen_date(tmp_path: Path) -> None:
     times = _check_screen(_screen(tmp_path, stamps))
     assert detect_format(tmp_path / "screen.txt") == "candump-screen"
     expected = datetime(2026, 12, 12, 6, 17, 47, 123456).timestamp()  # local time, like candump
-    assert times == pytest.approx([expected, expected + 1, expected + 5, expected + 6])
+    assert times == pytest.approx([expected + i for i in (0, 1, 3, 5, 6)])
 
 
 def test_candump_screen_without_timestamp_says_so(tmp_path: Path) -> None:
@@ -304,8 +308,10 @@ def test_asc_hex_absolute_with_canfd_events(tmp_path: Path) -> None:
         (0.1, "1", 0x18FF100B, bytes(range(1, 9))),
         (0.2, "2", 0x123, b"\x0a\xff"),
         (0.5, "1", 0x18FF100B, bytes(range(1, 9))),  # CANFD event without EDL: classic
+        (0.6, "1", 0x7FF, bytes(12)),  # with EDL: CAN FD
     ]
-    assert sorted(b.category for b in _bad(items)) == ["meta"] * 8 + ["unsupported"] * 3
+    assert [f.fd for f in frames] == [False, False, False, True]
+    assert sorted(b.category for b in _bad(items)) == ["meta"] * 8 + ["unsupported"] * 2
 
 
 def test_asc_decimal_relative(tmp_path: Path) -> None:
@@ -333,7 +339,7 @@ def test_asc_decimal_relative(tmp_path: Path) -> None:
         (0x18FF100B, bytes(range(1, 9))),
         (0x123, b"\x0a\xff"),
     ]
-    assert [f.t for f in frames] == pytest.approx([0.1, 0.2, 0.5])
+    assert [f.t for f in frames] == pytest.approx([0.1, 0.2, 0.5, 0.6])
 
 
 TRC_V1 = {

@@ -82,7 +82,12 @@ def _sh(bits: int) -> np.uint64:
 
 @dataclass
 class Chunk:
-    """The frames of one chunk in file order, and its bad lines (with file line numbers)."""
+    """The frames of one chunk in file order, and its bad lines (with file line numbers).
+
+    ``payload`` holds a frame's first 8 bytes (little-endian), ``dlen`` its length:
+    a CAN FD frame (``fd``) may be longer; the bulk replay decodes it only as a
+    message of at most 8 bytes.
+    """
 
     t: NDArray[np.float64]
     can_id: NDArray[np.int64]
@@ -90,6 +95,7 @@ class Chunk:
     dlen: NDArray[np.int64]
     payload: NDArray[np.uint64]
     bad: list[BadLine]
+    fd: NDArray[np.bool_]
 
     def __len__(self) -> int:
         return len(self.t)
@@ -502,6 +508,7 @@ class _Frames:
         self.ext = np.zeros(n, dtype=np.bool_)
         self.dlen = np.zeros(n, dtype=np.int64)
         self.payload = np.zeros(n, dtype=np.uint64)
+        self.fd = np.zeros(n, dtype=np.bool_)
         self.bad: list[BadLine] = []
 
     def put(self, i: int, item: Frame | BadLine | None) -> None:
@@ -513,11 +520,20 @@ class _Frames:
             self.ident[i] = item.can_id
             self.ext[i] = item.extended
             self.dlen[i] = len(item.data)
-            self.payload[i] = int.from_bytes(item.data, "little")
+            self.payload[i] = int.from_bytes(item.data[:8], "little")
+            self.fd[i] = item.fd
 
     def chunk(self) -> Chunk:
         m = self.is_frame
-        return Chunk(self.t[m], self.ident[m], self.ext[m], self.dlen[m], self.payload[m], self.bad)
+        return Chunk(
+            self.t[m],
+            self.ident[m],
+            self.ext[m],
+            self.dlen[m],
+            self.payload[m],
+            self.bad,
+            self.fd[m],
+        )
 
 
 def _times(num: _Words, plan: _Plan) -> NDArray[np.float64]:
@@ -543,6 +559,7 @@ def _parse_uniform(
             np.full(n, plan.n_bytes, dtype=np.int64),
             payload,
             [],
+            np.zeros(n, dtype=np.bool_),
         )
         return chunk, n
     odd = np.flatnonzero(~ok).tolist()
@@ -559,6 +576,7 @@ def _parse_uniform(
     out.ext = np.full(n, plan.extended)
     out.dlen = np.full(n, plan.n_bytes, dtype=np.int64)
     out.payload = payload
+    out.fd = np.zeros(n, dtype=np.bool_)
     for i in odd:
         s = start + i * width
         out.put(i, _slow_line(buf, s, s + width - 1, first_lineno + i))
@@ -726,4 +744,5 @@ def _empty(bad_lines: list[BadLine]) -> Chunk:
         np.zeros(0, np.int64),
         np.zeros(0, np.uint64),
         bad_lines,
+        np.zeros(0, np.bool_),
     )

@@ -419,6 +419,9 @@ class MessageDecoder:
     #: the targets as the scalar decoder runs them: plain Intel ones, then the others
     plain: tuple[tuple[int, CompiledSignal], ...] = ()
     special: tuple[tuple[int, CompiledSignal], ...] = ()
+    #: a CAN FD message (the DBC says so, or it is longer than 8 bytes): only CAN FD
+    #: frames carry it, and a CAN FD frame carries no classic message
+    fd: bool = False
 
     @classmethod
     def of(
@@ -428,12 +431,13 @@ class MessageDecoder:
         targets: Iterable[tuple[int, CompiledSignal]],
         frame_id: int = 0,
         extended: bool = True,
+        fd: bool = False,
     ) -> MessageDecoder:
         ts = tuple(targets)
         plain = tuple((i, s) for i, s in ts if not s.motorola and not s.mux and not s.float_bits)
         special = tuple(t for t in ts if t not in plain)
         big = any(s.motorola or any(m.motorola for m, _ in s.mux) for _, s in ts)
-        return cls(name, length, ts, frame_id, extended, big, plain, special)
+        return cls(name, length, ts, frame_id, extended, big, plain, special, fd or length > 8)
 
 
 @dataclass(frozen=True, slots=True)
@@ -472,7 +476,14 @@ class Role:
 class DecodeCounters:
     """What the decoder saw: counted, never fatal."""
 
-    __slots__ = ("decoded", "missing_values", "out_of_range", "short_dlc", "unknown_id")
+    __slots__ = (
+        "decoded",
+        "fd_mismatch",
+        "missing_values",
+        "out_of_range",
+        "short_dlc",
+        "unknown_id",
+    )
 
     def __init__(self) -> None:
         self.decoded = 0
@@ -480,11 +491,12 @@ class DecodeCounters:
         self.short_dlc = 0
         self.out_of_range = 0
         self.missing_values = 0
+        self.fd_mismatch = 0  # a CAN FD frame of a classic message's id, or the reverse
 
     @property
     def errors(self) -> int:
         """Frames that failed to decode (for APEST_Status.DecodeErrors)."""
-        return self.short_dlc + self.out_of_range
+        return self.short_dlc + self.out_of_range + self.fd_mismatch
 
     def as_dict(self) -> dict[str, int]:
         return {k: getattr(self, k) for k in self.__slots__}
@@ -598,7 +610,9 @@ class InputDecoder:
                     f"inputs come from {other} and {msg_name}, which share {what}"
                     + (f": {hint}" if self.match_pgn and ext else "")
                 )
-            table[match_key] = MessageDecoder.of(msg_name, msg.length, targets, msg.frame_id, ext)
+            table[match_key] = MessageDecoder.of(
+                msg_name, msg.length, targets, msg.frame_id, ext, bool(msg.is_fd)
+            )
             self.input_ids.append(msg.frame_id)
             (self.extended_ids if ext else self.standard_ids).append(msg.frame_id)
         self.counters = DecodeCounters()
@@ -643,19 +657,25 @@ class InputDecoder:
         values: list[float],
         times: list[float],
         extended: bool = True,
+        fd: bool = False,
     ) -> str | None:
         """Write the frame's signals into the store lists; return a problem, or None.
 
-        Problems: ``"unknown_id"`` (not an input), ``"short_dlc"`` (frame shorter
-        than the message: ignored whole), ``"out_of_range"`` (a value outside its
-        DBC range: that signal becomes missing). A multiplexed signal that the
-        frame does not carry keeps its value and time.
+        Problems: ``"unknown_id"`` (not an input), ``"fd_mismatch"`` (a CAN FD frame
+        of a classic message, or a classic frame of a CAN FD one: ignored whole),
+        ``"short_dlc"`` (frame shorter than the message: ignored whole),
+        ``"out_of_range"`` (a value outside its DBC range: that signal becomes
+        missing). A multiplexed signal that the frame does not carry keeps its value
+        and time. Bytes past the message's length are not read.
         """
         c = self.counters
         dec = self.lookup(can_id, extended)
         if dec is None:
             c.unknown_id += 1
             return "unknown_id"
+        if fd is not dec.fd:
+            c.fd_mismatch += 1
+            return "fd_mismatch"
         if len(data) < dec.length:
             c.short_dlc += 1
             return "short_dlc"

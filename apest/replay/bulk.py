@@ -61,7 +61,7 @@ from apest.replay.ticks import MAX_GAP_S, TickClock, tick_runner
 #: a frame this far (in ticks) from a tick time may start one: the exact schedule decides
 _MARGIN = 0.01
 #: decoder counters, in the order the per-tick arrays keep them
-_COUNTERS = ("decoded", "unknown_id", "short_dlc", "out_of_range", "missing_values")
+_COUNTERS = ("decoded", "unknown_id", "short_dlc", "out_of_range", "missing_values", "fd_mismatch")
 
 
 def _decoders(engine: Engine) -> list[MessageDecoder]:
@@ -222,14 +222,20 @@ class _Filler:
         n = len(chunk)
         msg = self._message_of(chunk)
         lengths = np.array([d.length for d in self.messages] + [0], dtype=np.int64)
-        short = (msg >= 0) & (chunk.dlen < lengths[msg])
+        is_fd = np.array([d.fd for d in self.messages] + [False], dtype=np.bool_)
+        # the decoder's order: unknown id, then CAN FD against classic, then too short
+        mismatch = (msg >= 0) & (chunk.fd != is_fd[msg])
+        short = (msg >= 0) & ~mismatch & (chunk.dlen < lengths[msg])
+        skip = short | mismatch
         flags = np.zeros((n, len(_COUNTERS)), dtype=np.int64) if per_tick_counters else None
         totals = np.zeros(len(_COUNTERS), dtype=np.int64)
         totals[1] = np.count_nonzero(msg < 0)
         totals[2] = np.count_nonzero(short)
+        totals[5] = np.count_nonzero(mismatch)
         if flags is not None:
             flags[:, 1] = msg < 0
             flags[:, 2] = short
+            flags[:, 5] = mismatch
         b = np.asarray(bounds, dtype=np.int64)
         width = len(self.values)
         vals = np.empty((width, len(b)))
@@ -239,7 +245,7 @@ class _Filler:
         samples: dict[int, tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]
         samples = {}
         for m, dec in enumerate(self.messages):
-            rows = np.flatnonzero((msg == m) & ~short)
+            rows = np.flatnonzero((msg == m) & ~skip)
             if not len(rows):
                 continue
             oor_any = np.zeros(len(rows), dtype=np.bool_)
@@ -274,7 +280,7 @@ class _Filler:
                 self.values[col] = v[-1]
                 self.times[col] = tt[-1]
             n_oor = int(np.count_nonzero(oor_any))
-            totals += (len(rows) - n_oor, 0, 0, n_oor, int(missing.sum()))
+            totals += (len(rows) - n_oor, 0, 0, n_oor, int(missing.sum()), 0)
             if flags is not None:
                 flags[rows, 0] = ~oor_any
                 flags[rows, 3] = oor_any
@@ -318,7 +324,7 @@ class _Filler:
 
     def set_counters(self, row: list[int]) -> None:
         c = self.decoder.counters
-        c.decoded, c.unknown_id, c.short_dlc, c.out_of_range, c.missing_values = row
+        c.decoded, c.unknown_id, c.short_dlc, c.out_of_range, c.missing_values, c.fd_mismatch = row
 
 
 def _batched(path: Path, fmt: str, size: int) -> Iterator[Chunk]:
@@ -334,8 +340,9 @@ def _batched(path: Path, fmt: str, size: int) -> Iterator[Chunk]:
             np.array([f.can_id for f in frames], dtype=np.int64),
             np.array([f.extended for f in frames], dtype=np.bool_),
             np.array([len(f.data) for f in frames], dtype=np.int64),
-            np.array([int.from_bytes(f.data, "little") for f in frames], dtype=np.uint64),
+            np.array([int.from_bytes(f.data[:8], "little") for f in frames], dtype=np.uint64),
             [x for x in batch if type(x) is BadLine],
+            np.array([f.fd for f in frames], dtype=np.bool_),
         )
 
 

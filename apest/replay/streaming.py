@@ -155,7 +155,7 @@ def replay_with_engine(
             t, can_id, data = item.t, item.can_id, item.data  # type: ignore[union-attr]
             for at in clock.ticks_before(t):
                 run_tick(at)
-            on_frame(can_id, data, t, item.extended)  # type: ignore[union-attr]
+            on_frame(can_id, data, t, item.extended, item.fd)  # type: ignore[union-attr]
             result.frames += 1
             lo, hi = min(lo, t), max(hi, t)
             if not n_items & 0x3FFF:

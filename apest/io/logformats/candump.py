@@ -1,9 +1,9 @@
 """candump ``-l`` logs (``(1700000000.000000) can0 18FF100B#0102``), read with canlog.
 
 >>> from apest.io.logformats.records import BadLine
->>> lines = [(1, "(1.000000) can0 123#01\\n"), (2, "(1.1) can0 123##1\\n")]
->>> [x.reason if isinstance(x, BadLine) else x.data for x in parse_lines(lines)]
-[b'\\x01', 'CAN FD frame (not used by apest)']
+>>> lines = [(1, "(1.000000) can0 123#01\\n"), (2, "(1.1) can0 123##1AB\\n"), (3, "x\\n")]
+>>> [x.reason if isinstance(x, BadLine) else (x.data, x.fd) for x in parse_lines(lines)]
+[(b'\\x01', False), (b'\\xab', True), "expected '(timestamp) interface id#data'"]
 """
 
 from __future__ import annotations

@@ -14,8 +14,8 @@ from:
 Around the reader, a format's :class:`Dialect` answers the lines whose settings
 apest keeps itself or that python-can would misread (:meth:`Dialect.pre`), and
 turns each message into a frame (:meth:`Dialect.frame`) with apest's checks
-(:func:`from_message`): classic data frames only, ids within 11/29 bits, at most
-8 bytes, as many as the DLC says, a finite timestamp.
+(:func:`from_message`): data frames only (classic, or CAN FD of a valid length),
+ids within 11/29 bits, as many bytes as the DLC says, a finite timestamp.
 
 >>> import can
 >>> class Csv(Dialect):
@@ -38,7 +38,6 @@ from typing import TYPE_CHECKING, TextIO, cast
 
 from apest.io.frames import Frame
 from apest.io.logformats.records import (
-    CAN_FD,
     ERROR_FRAME,
     REMOTE,
     TEXT_LIMIT,
@@ -65,7 +64,7 @@ def channel_number(channel: object) -> str:
 
 
 def from_message(lineno: int, text: str, msg: can.Message, channel: str) -> Frame | BadLine:
-    """A :class:`can.Message` as a frame, or a bad line when it is not a classic data frame.
+    """A :class:`can.Message` as a frame, or a bad line when it is not a data frame.
 
     >>> import can
     >>> from_message(7, "x", can.Message(arbitration_id=0x123, is_extended_id=False, dlc=2,
@@ -78,19 +77,21 @@ def from_message(lineno: int, text: str, msg: can.Message, channel: str) -> Fram
         return bad(lineno, text, REMOTE)
     data = bytes(msg.data)
     size = len(data)
-    if msg.is_fd or size > 8:
-        return bad(lineno, text, CAN_FD)
+    fd = bool(msg.is_fd) or size > 8
     dlc = msg.dlc
-    if dlc != size and not (dlc > 8 and size == 8):  # DLC 9..15: a classic frame's 8 bytes
+    if fd:
+        if dlc != size:
+            return bad(lineno, text, f"CAN FD length {dlc} but {size} data bytes")
+    elif dlc != size and not (dlc > 8 and size == 8):  # DLC 9..15: a classic frame's 8 bytes
         return bad(lineno, text, f"DLC {dlc} but {size} data bytes")
     t, ident, extended = msg.timestamp, msg.arbitration_id, bool(msg.is_extended_id)
     if type(t) is not float or type(ident) is not int:
         if not isinstance(t, float | int) or isinstance(t, bool) or not isinstance(ident, int):
             return bad(lineno, text, f"timestamp {t!r} or id {ident!r} is not a number")
         t, ident = float(t), int(ident)
-    if t - t == 0.0 and 0 <= ident < (_EXTENDED if extended else _STANDARD):  # finite, in range
-        return Frame(t, channel, ident, extended, data)
-    return classic_frame(lineno, text, t, channel, ident, extended, data)  # names the problem
+    if not fd and t - t == 0.0 and 0 <= ident < (_EXTENDED if extended else _STANDARD):
+        return Frame(t, channel, ident, extended, data)  # the common case: finite, in range
+    return classic_frame(lineno, text, t, channel, ident, extended, data, fd)
 
 
 class Dialect:

@@ -7,8 +7,8 @@ running time that starts at 0) or the local date and time (``-tA``,
 ``(2026-12-12 06:17:47.123456)``, read in this machine's time zone as candump
 wrote it). ``candump -x`` adds ``RX - -`` after the interface; ``-a`` adds the
 bytes as ASCII at the end; both are understood. CAN FD frames show their length
-with two digits (``[08]``), remote frames say ``remote request``, error frames
-carry the 0x20000000 flag in the id.
+with two digits (``[08]``, ``[12]``: read as ``fd=True``), remote frames say
+``remote request``, error frames carry the 0x20000000 flag in the id.
 
 >>> lines = [(1, " (000.000000)  can0  123   [1]  05\\n"), (2, " (000.250000)  can0  123   [0]\\n")]
 >>> [(f.t, f.data) for f in parse_lines(lines, delta=True)]
@@ -23,7 +23,6 @@ from pathlib import Path
 
 from apest.io.frames import Frame, is_hex
 from apest.io.logformats.records import (
-    CAN_FD,
     ERROR_FRAME,
     REMOTE,
     BadLine,
@@ -109,8 +108,7 @@ def parse_one(lineno: int, line: str, clock: _Clock) -> Frame | BadLine:
         return bad(lineno, line, ERROR_FRAME)
     if not (len(length) >= 3 and length[0] == "[" and length[-1] == "]" and _plain(length[1:-1])):
         return bad(lineno, line, f"bad length {length!r}: expected '[n]'")
-    if len(length) > 3:
-        return bad(lineno, line, CAN_FD)
+    fd = len(length) > 3  # candump writes a CAN FD frame's length with two digits
     count = int(length[1:-1])
     data_tokens = tokens[3 : 3 + count]
     if tokens[3:4] == ["remote"]:
@@ -121,7 +119,7 @@ def parse_one(lineno: int, line: str, clock: _Clock) -> Frame | BadLine:
         data = bytes.fromhex("".join(data_tokens))
     except ValueError:
         return bad(lineno, line, f"bad hex data {' '.join(data_tokens)!r}")
-    return classic_frame(lineno, line, t, channel, can_id, extended, data)
+    return classic_frame(lineno, line, t, channel, can_id, extended, data, fd)
 
 
 def parse_lines(

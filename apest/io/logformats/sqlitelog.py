@@ -30,7 +30,6 @@ from pathlib import Path
 
 from apest.io.frames import Frame
 from apest.io.logformats.records import (
-    CAN_FD,
     ERROR_FRAME,
     REMOTE,
     BadLine,
@@ -56,10 +55,10 @@ def parse_row(rowno: int, row: tuple[object, ...]) -> Frame | BadLine:
         return bad(rowno, text, REMOTE)
     if not isinstance(data, bytes | memoryview):
         return bad(rowno, text, f"data is {type(data).__name__}, not a blob")
-    payload = bytes(data)
-    if len(payload) > 8:
-        return bad(rowno, text, CAN_FD)
-    return classic_frame(rowno, text, float(ts), "", ident, bool(extended), payload)
+    payload = bytes(data)  # more than 8 bytes: CAN FD (the table has no FD flag)
+    return classic_frame(
+        rowno, text, float(ts), "", ident, bool(extended), payload, len(payload) > 8
+    )
 
 
 def read(path: Path) -> Iterator[Frame | BadLine]:
