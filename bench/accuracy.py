@@ -271,7 +271,7 @@ def targets_table(results: list[dict[str, Any]], scenarios: list[str]) -> str:
         runs = [r for r in results if r["scenario"] == scenario]
         values = target_value(runs, metric, profile)
         met = all(v is not None and v <= bound + 1e-12 for v in values)
-        digits = 4 if metric.endswith("err") else 0
+        digits = 0 if metric in ("false", "raised") else 4
         shown = ", ".join(_fmt(v, digits) for v in values)
         lines.append(f"| {scenario} | {metric} | {bound:g} | {shown} | {'yes' if met else 'no'} |")
     return "\n".join(lines) + "\n"
