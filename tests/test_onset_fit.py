@@ -361,13 +361,14 @@ def test_the_fast_fit_is_the_slow_reference(ev: tuple[tuple[Any, ...], dict[str,
     want = [(r[0], r[5]) for r in slow if r is not None]
     assert [why for _, why in got] == [why for _, why in want]
     if got != want:
-        # a tie: where a brake explains nothing, its profile is flat and which of its
-        # thetas scores lowest is rounding (the other wheels may follow it)
+        # a tie: where a brake explains (next to) nothing, its profile is flat and which
+        # of its thetas scores lowest is rounding (the other wheels may follow it). Such
+        # a wheel's fit is rejected, and its theta never reaches the filter
         ss_fast = dense.fit(braked, [th for th, _ in got])[0]
         ss_slow = dense.fit(braked, [th for th, _ in want])[0]
         assert abs(ss_fast - ss_slow) <= 2 * err
         moved = [why for (th, why), (th_ref, _) in zip(got, want, strict=True) if th != th_ref]
-        assert "no_brake_response" in moved
+        assert "" not in moved  # an accepted fit's theta is never a tie
         return
     profiles, ss_min = trace["profiles"], trace["ss_min"]
     for j, (f, r) in enumerate(zip(fast, slow, strict=True)):

@@ -127,7 +127,7 @@ class Estimator:
 
     def _input_problem(self, i: int, t: float) -> str | None:
         """'missing_inputs' / 'stale_inputs' when input i cannot be used now."""
-        if self.store.values[i] != self.store.values[i]:
+        if not math.isfinite(self.store.values[i]):  # NaN: a no-value code
             return "missing_inputs"
         if t - self.store.times[i] > self._max_age:
             return "stale_inputs"
@@ -165,7 +165,7 @@ class Estimator:
             si, pi = speed[n], press[n]
             v, p = values[si], values[pi]
             tv, tp = times[si], times[pi]
-            if v != v or p != p or t - tv > max_age or t - tp > max_age:
+            if not (math.isfinite(v) and math.isfinite(p)) or t - tv > max_age or t - tp > max_age:
                 wheel.go_stale(t, out)
                 continue
             wsoft = soft
@@ -304,7 +304,10 @@ class Estimator:
             v, p, tv, tp = values[:, si], values[:, pi], times[:, si], times[:, pi]
             with np.errstate(invalid="ignore"):
                 fresh = ~(
-                    np.isnan(v) | np.isnan(p) | (t - tv > self._max_age) | (t - tp > self._max_age)
+                    ~np.isfinite(v)
+                    | ~np.isfinite(p)
+                    | (t - tv > self._max_age)
+                    | (t - tp > self._max_age)
                 )
                 wsoft = self._wheel_soft(n, soft, v, values)
             edges = np.flatnonzero(np.diff(fresh.astype(np.int8))) + 1
@@ -350,7 +353,7 @@ class Estimator:
         """Per row: the code of 'missing_inputs' / 'stale_inputs' for input i, else 0."""
         with np.errstate(invalid="ignore"):
             codes: npt.NDArray[np.int64] = np.where(
-                np.isnan(values[:, i]),
+                ~np.isfinite(values[:, i]),
                 _CODE["missing_inputs"],
                 np.where(t - times[:, i] > self._max_age, _CODE["stale_inputs"], 0),
             )

@@ -199,36 +199,6 @@ def product_weights(on: int, q: int, n: int, wb: float) -> ProductWeights:
     return out
 
 
-#: :func:`_sum_of_earlier` by a triangular matrix product up to this many blocks
-_TRIANGLE_MAX = 64
-
-
-@functools.lru_cache(maxsize=64)
-def _earlier(on: int) -> FloatArray:
-    """The strictly lower triangular matrix of ones (on x on), read-only."""
-    tri = np.tri(on, on, -1)
-    tri.flags.writeable = False
-    return tri
-
-
-def _sum_of_earlier(steps: FloatArray) -> FloatArray:
-    """Per row (block), the sum of the rows before it.
-
-    Up to :data:`_TRIANGLE_MAX` blocks a matrix product with a triangle of ones:
-    14 us against 69 us for a cumulative sum along the blocks at 30 blocks x 236
-    columns (a four-wheel coarse grid), where numpy's cumsum along the first axis is
-    slow; beyond, the product's cost grows with the square (1.0 ms at 100 blocks)
-    and the cumulative sum is faster.
-
-    >>> _sum_of_earlier(np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])).tolist()
-    [[0.0, 0.0], [1.0, 2.0], [4.0, 6.0]]
-    """
-    if steps.shape[0] <= _TRIANGLE_MAX:
-        out: FloatArray = _earlier(steps.shape[0]) @ steps
-        return out
-    return np.cumsum(steps, axis=0) - steps
-
-
 def _torque_direction(
     driven: BoolArray, tau_blocks: FloatArray
 ) -> tuple[FloatArray, FloatArray] | None:
@@ -375,8 +345,8 @@ class EventDesign:
         nw, n_cand = len(wheels), thetas.shape[-1]
         on, q, m, ns, ng = self.on, self.q, self.m, self.ns, self.ng
         x = nw * n_cand
-        hinge = self.pressures[:, wheels, None] - thetas.reshape(nw, n_cand)  # (on m) x nw x C
-        np.maximum(hinge, 0.0, out=hinge)  # (F1)
+        p = self.pressures[:, wheels, None]  # (on m) x nw x 1
+        hinge = np.maximum(p - thetas.reshape(nw, n_cand), 0.0)  # (F1), (on m) x nw x C
         sums = np.matmul(self.block_weights, hinge.reshape(on, m, x))  # on x 3 x X
         hb, own_part, steps = sums[:, 0], sums[:, 1], sums[:, 2]
         entries = np.empty((ns + ng + len(SCALARS), x))
@@ -388,7 +358,7 @@ class EventDesign:
         else:
             along_tau = (self.tau_on @ hb).reshape(nw, n_cand)
             slip[on + q + 1] = (along_tau * self.torque_weight[wheels, None]).ravel()
-        brake[:on] = own_part + _sum_of_earlier(steps)  # the blocks before add their steps
+        brake[:on] = own_part + (np.cumsum(steps, axis=0) - steps)  # + the blocks before
         brake[on:] = self.qb_on.T @ brake[:on]
         w = self.weights
         products = entries[ns + ng :]  # SCALARS

@@ -47,9 +47,9 @@ FloatArray = npt.NDArray[np.float64]
 #: Tikhonov regularisation of the normal equations, scaled to each column: its
 #: square norm is raised by this fraction, which keeps columns that are collinear to
 #: working precision solvable (four wheels at one theta with one pressure trace:
-#: an eigenvalue of 1e-21 of the normal matrix) and moves no score by more than
+#: an eigenvalue 1e-21 of the largest) and moves no score by more than
 #: this fraction of what the column explains ...
-RIDGE = 1e-12
+RIDGE = 1e-14
 #: ... and by this much, so that a column that is zero (a hinge that never opens)
 #: keeps them solvable, with gain 0. An absolute ridge alone (1e-12, until issue 17)
 #: biased the small columns of a hinge that opens at the end of the window: 7 % of
@@ -61,7 +61,7 @@ def ridged(square_norm: FloatArray) -> FloatArray:
     """A column's square norm as the normal equations take it (:data:`RIDGE`).
 
     >>> ridged(np.array([0.0, 2.0])).tolist()
-    [1e-150, 2.000000000002]
+    [1e-150, 2.00000000000002]
     """
     out: FloatArray = square_norm * (1.0 + RIDGE) + RIDGE_FLOOR
     return out
@@ -187,33 +187,38 @@ def _row_template(nf: int, ns: int, ng: int) -> FloatArray:
 
 def eliminate(des: EventDesign, current: Columns, pos: int) -> Elimination:
     """:class:`Elimination` of every braked wheel but ``pos`` (``current``: D x B, each
-    wheel's column at its theta)."""
+    wheel's column at its theta). With W'W = M^-1 and u = M^-1 b, u'y = (W b).(W y):
+    the rows of c_h and c_g are those of z_slip and z_brake weighted by W b."""
     nbr = current.entries.shape[1]
     others = [f for f in range(nbr) if f != pos]
     nf, ns, ng = len(others), des.ns, des.ng
     w = des.weights
-    slips = current.slip[:, others].T  # nf x ns
+    theirs = current.entries[:, others]  # D x nf: the other wheels' columns
+    own = theirs[ns + ng :]  # their products (SCALARS)
+    slips = theirs[:ns].T  # nf x ns
     slip_for_slip = slips * w.slip_cross  # a product with a candidate's slip
     slip_for_brake = slips[:, :ng] * w.slip_brake  # ... with a candidate's brake share
     m = slip_for_slip @ slips.T  # the other slips' normal matrix
-    m.flat[:: nf + 1] = ridged(current.slip_slip[others])  # its diagonal: their own squares
+    m.flat[:: nf + 1] = ridged(own[SCALARS.index("slip_slip")])  # its diagonal
     white = whiten(m)
-    white_b = white @ current.slip_r0[others]
-    u = white.T @ white_b
-    rest = current.brake[:, others].sum(axis=1)  # the others' part of the brake column
-    slip_rest = slip_for_brake @ rest  # each other slip's product with it
+    white_b = white @ own[SCALARS.index("slip_r0")]
+    rest = theirs[ns : ns + ng].sum(axis=1)  # the others' part of the brake column
+    rest_for_brake = rest * w.brake
+    z_slip = white @ slip_for_slip
+    z_brake = white @ slip_for_brake
+    z_brake_rest = white @ (slip_for_brake @ rest)  # the rest's part of z_brake
     rows = _row_template(nf, ns, ng).copy()
     offsets = np.zeros(2 * nf + 5)
     s_hh, s_hg, s_gg, c_h, c_g = range(2 * nf, 2 * nf + 5)
-    rows[:nf, :ns] = white @ slip_for_slip  # z_slip
-    rows[nf:s_hh, ns : ns + ng] = white @ slip_for_brake  # z_brake
-    offsets[nf:s_hh] = white @ slip_rest
+    rows[:nf, :ns] = z_slip
+    rows[nf:s_hh, ns : ns + ng] = z_brake
+    offsets[nf:s_hh] = z_brake_rest
     rows[s_hg, :ng] = rest * w.slip_brake
-    rows[s_gg, ns : ns + ng] = 2.0 * rest * w.brake
-    offsets[s_gg] = rest @ (rest * w.brake)
-    rows[c_h, :ns] = -(u @ slip_for_slip)
-    rows[c_g, ns : ns + ng] = -(u @ slip_for_brake)
-    offsets[c_g] = current.brake_r0[others].sum() - u @ slip_rest
+    rows[s_gg, ns : ns + ng] = 2.0 * rest_for_brake
+    offsets[s_gg] = rest @ rest_for_brake
+    rows[c_h, :ns] = -(white_b @ z_slip)
+    rows[c_g, ns : ns + ng] = -(white_b @ z_brake)
+    offsets[c_g] = own[SCALARS.index("brake_r0")].sum() - white_b @ z_brake_rest
     return Elimination(nf, rows, offsets, des.ss0 - float(white_b @ white_b))
 
 
@@ -229,10 +234,9 @@ def profile(cand: Columns, elim: Elimination) -> FloatArray:
     nf = elim.nf
     linear = elim.rows @ cand.entries + elim.offsets[:, None]
     z = linear[: 2 * nf].reshape(2, nf, linear.shape[1])  # z_slip, z_brake
+    zz = np.einsum("ifc,jfc->ijc", z, z)  # zz[i, j] = z_i . z_j, per candidate
     s_hh, s_hg, s_gg = linear[2 * nf : 2 * nf + 3]
-    # a = s - z'z: z_slip.z_slip, z_slip.z_brake, z_brake.z_brake
-    zz = (z[[0, 0, 1]] * z[[0, 1, 1]]).sum(axis=1)
-    a_hh, a_hg, a_gg = ridged(s_hh) - zz[0], s_hg - zz[1], ridged(s_gg) - zz[2]
+    a_hh, a_hg, a_gg = ridged(s_hh) - zz[0, 0], s_hg - zz[0, 1], ridged(s_gg) - zz[1, 1]
     c_h, c_g = linear[2 * nf + 3 :]
     det = a_hh * a_gg - a_hg * a_hg
     k_h = (a_gg * c_h - a_hg * c_g) / det
