@@ -43,7 +43,7 @@ FloatArray = npt.NDArray[np.float64]
 WHEELS = ("FL", "FR", "RL", "RR")
 APP = np.array([0.40, 0.45, 0.35, 0.50])  # the drives' application pressures, bar
 SETTINGS = settings(
-    max_examples=25,
+    max_examples=100,
     deadline=None,
     derandomize=True,
     database=None,
@@ -291,7 +291,7 @@ def _disturbed(frames: list[tuple[float, int, bytes]], seed: int, disturb: int) 
     return [f"({t:.6f}) can0 {i:08X}#{d.hex().upper()}" for t, i, d in lines]
 
 
-@SETTINGS
+@settings(SETTINGS, max_examples=40)
 @given(drive=drives(max_samples=3500), disturb=st.sampled_from([0, 4, 15]))
 def test_both_replays_never_crash_and_agree(
     drive: Drive, disturb: int, tmp_path_factory: pytest.TempPathFactory
@@ -337,6 +337,5 @@ def test_the_drives_make_what_the_properties_need() -> None:
             seen.update(e.reason for e in evs if e.reason)
 
     collect()
-    print(sorted(seen), accepted)
     assert accepted > 0
     assert len(seen) >= 4, seen

@@ -327,7 +327,7 @@ def _variance_tolerance(fine: list[float], ss: list[float], ss_min: float, err: 
 
 
 @settings(
-    max_examples=20, deadline=None, derandomize=True, database=None,
+    max_examples=40, deadline=None, derandomize=True, database=None,
     suppress_health_check=[HealthCheck.too_slow],
 )  # fmt: skip
 @given(ev=_generated())
