@@ -119,12 +119,19 @@ def test_simulate_then_replay_with_the_packaged_dbc_and_preset(
     assert report["frames"] > 20_000
     assert set(report["wheels"]) == {"FL", "FR", "RL", "RR"}
     assert sum(len(w["observations"]) for w in report["wheels"].values()) > 0
-    # the J1939 preset (and its DBC) ship as package data too: it looks for J1939's messages
+    # the J1939 preset (and its DBC) ship as package data too: it looks for J1939's
+    # wheel speeds (HRW) in this log, does not find them, and says so
     (outside / "j1939.toml").write_text('preset = "j1939"\n')
-    _run([apest, "replay", "drive.log", "--config", "j1939.toml", "--json", "j.json"], outside)
-    assert {"HRW", "EBC1", "CCVS1"} <= set(
-        json.loads((outside / "j.json").read_text())["never_seen_messages"]
+    proc = subprocess.run(
+        [apest, "replay", "drive.log", "--config", "j1939.toml"],
+        cwd=outside,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
     )
+    assert proc.returncode == 2, proc.stderr
+    assert "HRW.FrontAxleLeftWheelSpeed" in proc.stderr and "no frames" in proc.stderr
 
 
 def test_run_on_the_virtual_interface_until_sigterm(installed: Path, outside: Path) -> None:
