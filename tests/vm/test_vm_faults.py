@@ -422,8 +422,12 @@ def test_interface_deleted_and_recreated(faults: FaultRun) -> None:
     row = faults.row("iface_deleted")
     row.check_ran()
     same_process(row)
+    # deleting an interface takes it down first: the socket hears ENETDOWN, then the
+    # reopening meets ENODEV until the interface is back (python-can says so, once)
     (warning,) = row.events("bus_error")
-    assert "No such device" in warning["error"], warning
+    assert re.search(r"Network is down|No such device", warning["error"]), warning
+    missing = row.events("python_can")
+    assert any("No such device" in e["message"] for e in missing), missing
     (recovered,) = row.events("bus_recovered")
     # the socket of a deleted interface is dead: the bus was opened again, with backoff
     assert recovered["reopened"] >= 1 and recovered["faults"] >= 2
