@@ -53,7 +53,12 @@ MIN_VALID = 3
 #: WatchdogSec for apest.service in the VM (see vm_dropin)
 VM_WATCHDOG_S = 60
 VM_CONFIG = f"""\
-# apest config for the VM scenarios: valid after 3 observations, state saved often
+# apest config for the VM scenarios: valid after 3 observations, state saved often,
+# inputs stale after 0.5 s, not 0.1 s: under emulation on a busy host the guest now and
+# then stalls apest's receive thread for longer than 0.1 s (docs/vm.md)
+[estimator]
+stale_after_s = 0.5
+
 [estimator.filter]
 min_valid_observations = {MIN_VALID}
 
