@@ -127,7 +127,7 @@ def test_frames_that_are_not_data_are_counted_by_kind_and_never_decoded(
                 bus.send(msg)
             d = run.daemon
             wait_for(lambda: d.engine.decoder.counters.short_dlc >= 1, what="short frame")
-            wait_for(lambda: d.inbox.ignored >= 3, what="ignored frames")
+            wait_for(lambda: d.inbox.ignored >= 2 and d.inbox.fd_frames >= 1, what="the others")
             run.daemon.request_health()
             wait_for(lambda: "health" in run.log.names(), what="health")
         finally:
@@ -135,8 +135,10 @@ def test_frames_that_are_not_data_are_counted_by_kind_and_never_decoded(
     inbox = run.daemon.inbox
     assert (inbox.error_frames, inbox.remote_frames, inbox.fd_frames) == (1, 1, 1)
     counters = run.daemon.engine.decoder.counters
-    # the 11-bit 0x10B is not the 29-bit 0x0000010B: the receive filters stop it
+    # the 11-bit 0x10B is not the 29-bit 0x0000010B: the receive filters stop it; the
+    # FD frame reaches the decoder, which does not decode it as the classic message
     assert counters.decoded == 0 and counters.short_dlc == 1 and counters.unknown_id == 0
+    assert counters.fd_mismatch == 1
     (health,) = run.log.events("health")
     assert health["frames"]["fd_frames"] == 1 and health["decode"]["short_dlc"] == 1
     assert health["tick_ms_p99"] >= health["tick_ms_p50"] >= 0
@@ -276,6 +278,7 @@ def test_an_exception_in_a_fit_drops_its_events_and_the_daemon_goes_on(tmp_path:
     rejected = run.log.events("event_rejected")
     first = [e for e in rejected if e["reason"] == "fit_error"]
     assert {e["wheel"] for e in first} == {"FL", "FR", "RL", "RR"}  # the first fit's events
-    assert first[0]["detail"].startswith("InjectedFault: injected fault in braking-event fit 1")
+    (line, *_) = run.log.events("fit_error")  # the error line, with the traceback
+    assert line["traceback"].startswith("InjectedFault: injected fault in braking-event fit 1")
     assert run.log.events("fault_injection_armed")[0]["faults"] == {"fit_error": 1.0}
     assert run.daemon.engine.estimator.wheels[0].filter.count >= 1  # and it went on learning

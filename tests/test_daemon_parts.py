@@ -228,7 +228,7 @@ def test_inbox_uses_the_age_of_the_receive_stamp() -> None:
     box = Inbox(lambda: 500.0, wall=lambda: 1000.0)
     for stamp in (999.99, 900.0, 1000.5):  # 10 ms old, clock stepped back, ahead
         box.on_message_received(can.Message(arbitration_id=1, timestamp=stamp))
-    got = [t for t, _i, _d, _e in box.drain()]
+    got = [t for t, _i, _d, _e, _fd in box.drain()]
     assert got == pytest.approx([499.99, 499.95, 500.0])
 
 
@@ -239,5 +239,5 @@ def test_inbox_stamps_queues_and_bounds() -> None:
         box.on_message_received(can.Message(arbitration_id=i, data=bytes([i])))
     box.on_message_received(can.Message(arbitration_id=9, is_error_frame=True))
     got = box.drain()
-    assert [(t, i) for t, i, _d, _e in got] == [(2.0, 2), (3.0, 3), (4.0, 4)]
+    assert [(t, i) for t, i, _d, _e, _fd in got] == [(2.0, 2), (3.0, 3), (4.0, 4)]
     assert box.dropped == 2 and box.ignored == 1 and box.drain() == []

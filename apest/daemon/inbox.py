@@ -1,7 +1,7 @@
 """Received frames, stamped on arrival and queued for the tick thread.
 
 python-can's Notifier calls :meth:`Inbox.on_message_received` on its own thread;
-that only appends ``(arrival time, id, data, extended)`` to a deque (appends and
+that only appends ``(arrival time, id, data, extended, fd)`` to a deque (appends and
 pops are atomic in CPython). The arrival time is the daemon's clock now, minus
 the age of the interface's own receive stamp (the kernel's for socketcan), so
 this thread waking late does not jitter the samples. The tick thread drains it
@@ -10,16 +10,20 @@ on one thread, in arrival order, exactly as in replay. Receive errors are queued
 too; the bus link acts on them.
 
 Frames that are not data are counted by kind and never queued: error frames
-(socketcan delivers them to every socket), remote frames, and CAN FD frames
-(the bus is opened with FD frames on, so that an FD frame on an input id is
-counted here instead of being dropped by the kernel without a trace).
+(socketcan delivers them to every socket) and remote frames. CAN FD frames are
+queued with their flag (the bus is opened with FD frames on): the decoder
+decodes them where the DBC declares the message CAN FD and counts them as
+``fd_mismatch`` elsewhere, so an FD frame on a classic input id is counted
+instead of being dropped by the kernel without a trace, and never decoded.
 
 >>> box = Inbox(lambda: 5.0)
 >>> box.on_message_received(can.Message(arbitration_id=0x18FF100B, data=bytes(8)))
 >>> box.on_message_received(can.Message(arbitration_id=0x18FF100B, data=bytes(12), is_fd=True))
 >>> box.on_message_received(can.Message(arbitration_id=0x4, is_error_frame=True))
 >>> box.received, box.fd_frames, box.error_frames, box.ignored
-(1, 1, 1, 2)
+(2, 1, 1, 1)
+>>> [fd for _t, _id, _data, _ext, fd in box.drain()]
+[False, True]
 """
 
 from __future__ import annotations
@@ -30,8 +34,8 @@ from collections.abc import Callable
 
 import can
 
-#: one received frame: (arrival time, arbitration id, data, extended id)
-Received = tuple[float, int, bytes, bool]
+#: one received frame: (arrival time, arbitration id, data, extended id, CAN FD)
+Received = tuple[float, int, bytes, bool, bool]
 
 #: a stalled tick thread keeps the newest frames only (about 10 s of the contract's inputs)
 MAX_QUEUED = 4096
@@ -57,12 +61,12 @@ class Inbox(can.Listener):
         self.dropped = 0  #: frames pushed out unprocessed because the queue was full
         self.error_frames = 0  #: error frames (bus errors the controller reports)
         self.remote_frames = 0  #: remote (RTR) frames: no data
-        self.fd_frames = 0  #: CAN FD frames: the contract's inputs are classic CAN
+        self.fd_frames = 0  #: CAN FD frames received (queued; the decoder checks them)
 
     @property
     def ignored(self) -> int:
-        """Frames that were not classic data frames (error, remote, FD)."""
-        return self.error_frames + self.remote_frames + self.fd_frames
+        """Frames that were not data frames (error, remote)."""
+        return self.error_frames + self.remote_frames
 
     def counts(self) -> dict[str, int]:
         """The counters, for the operations log."""
@@ -83,7 +87,6 @@ class Inbox(can.Listener):
             return
         if msg.is_fd:
             self.fd_frames += 1
-            return
         if len(self._frames) == self._maxlen:
             self.dropped += 1
         now = self._now()
@@ -92,7 +95,9 @@ class Inbox(can.Listener):
             # time: use only its age, so a late wake-up of this thread does not shift
             # the sample while a clock step cannot (the age is clamped)
             now -= min(MAX_AGE_S, max(0.0, self._wall() - msg.timestamp))
-        self._frames.append((now, msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
+        self._frames.append(
+            (now, msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_fd)
+        )
         self.received += 1
 
     def on_error(self, exc: Exception) -> None:

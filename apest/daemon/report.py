@@ -48,17 +48,7 @@ class Reporter:
                     estimate_bar=_r(e.estimate_bar),
                     rule=e.rule,
                 )
-            elif e.reason == "fit_error":  # the fit raised: a bug, with its traceback
-                self.log.error(
-                    "event_rejected",
-                    wheel=e.wheel,
-                    reason=e.reason,
-                    t=round(e.t, 3),
-                    t_start=round(e.t_start, 3),
-                    t_end=round(e.t_end, 3),
-                    detail=e.detail,
-                )
-            else:
+            else:  # (a fit_error is also logged as an error, by the daemon)
                 self.log.info(
                     "event_rejected",
                     wheel=e.wheel,

@@ -160,6 +160,7 @@ class Daemon:
         #: per received id: the wheel-speed message's length, or -1 for other messages
         self._anchor_len: dict[int, int] = {}
         self._core_t = -math.inf  # the time of the last core tick
+        self._anchor_fd = False  # whether the wheel-speed message is CAN FD (its DBC's say)
         #: core ticks run for bus cycles that a late tick found queued (see _tick)
         self.catchup_ticks = 0
         #: ticks that left the core alone because the wheel-speed frame was late
@@ -359,7 +360,8 @@ class Daemon:
         events: list[EventResult] = []
         out: dict[int, bytes] = {}
         own = self._own_ids
-        for ta, can_id, data, extended in self.inbox.drain():
+        anchor_fd = self._anchor_fd
+        for ta, can_id, data, extended, fd in self.inbox.drain():
             if extended and can_id in own:  # another sender on our output ids
                 self._foreign(can_id, ta)
                 continue
@@ -368,9 +370,12 @@ class Daemon:
             if need is None:
                 m = engine.decoder.lookup(can_id, extended)
                 need = m.length if m is not None and m.name == self._anchor_msg else -1
+                if need >= 0 and m is not None:
+                    anchor_fd = self._anchor_fd = m.fd
                 if len(cache) < 1024:
                     cache[key] = need
-            if need >= 0 and len(data) >= need:  # a well-formed wheel-speed frame
+            # a well-formed wheel-speed frame (an FD frame of a classic message is not)
+            if need >= 0 and fd is anchor_fd and len(data) >= need:
                 if ta - prev > half:
                     t_missed = min(prev + offset, ta)
                     if t_missed > self._core_t:
@@ -378,7 +383,7 @@ class Daemon:
                         self.catchup_ticks += 1
                 prev = ta
                 sched.anchor(ta)
-            on_frame(can_id, data, ta, extended)
+            on_frame(can_id, data, ta, extended, fd)
         engine.overruns = sched.overruns
         if prev != -math.inf:
             self._last_anchor = prev

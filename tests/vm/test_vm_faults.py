@@ -466,6 +466,7 @@ def test_flood(faults: FaultRun) -> None:
     assert rate <= max(0.01, 3 * base_rate + 0.01), (base, health)
     # what passed the filters was counted, and none of it was data
     assert health["decode"]["short_dlc"] > 1000 and health["frames"]["fd_frames"] > 100
+    assert health["decode"]["fd_mismatch"] >= health["frames"]["fd_frames"] - 10
     assert health["frames"]["queue_dropped"] == 0
     assert not row.events("bus_error")
     assert_estimates_unchanged(row, after=end[1] + 0.5)
@@ -508,6 +509,7 @@ def test_bad_frames(faults: FaultRun) -> None:
     assert frames["fd_frames"] == N_BAD
     assert frames["remote_frames"] == N_BAD
     assert dec["short_dlc"] == N_BAD
+    assert dec["fd_mismatch"] == N_BAD  # the FD frames reach the decoder, never as data
     # the 11-bit and 29-bit 0x10B and the other source's frame never reach the decoder
     assert dec["unknown_id"] == 0 and dec["out_of_range"] == 0
     # the status frame counts the decode errors
@@ -658,6 +660,8 @@ def test_exception_in_a_fit(faults: FaultRun) -> None:
     accepted = row.events("observation_accepted")
     print(f"fit_error row: rejected {reasons}, {len(accepted)} observations accepted")
     assert "fit_error" in reasons, reasons
+    errors = row.events("fit_error")  # one error line per dropped event, with the traceback
+    assert errors and all("InjectedFault" in e["traceback"] for e in errors), errors
     est = row.estimates()
     for w in WHEELS:
         assert est[w][-1].count >= SEED[w]["count"], (w, est[w][-1])
