@@ -202,11 +202,13 @@ row_flood() {
     ip -s link show vcan0 > "$out/flood/link-before.txt"
     health_now
     mark flood start
-    # random ids (11- and 29-bit), random lengths, random data, FD and RTR mixed, as
-    # fast as the guest can send (niced: on a vehicle the flood comes from another
-    # node, not from a process on apest's CPU); plus short frames on the wheel-speed id
-    # and FD frames on the pressure id, which do pass apest's filters
-    timeout 60 nice -n 19 cangen vcan0 -g 0 -m -I r -L r -D r -i &
+    # random ids (11- and 29-bit), random lengths, random data, FD and RTR mixed, at a
+    # CAN bus's full rate: a frame every 0.25 ms, about 4000 a second, what 500 kbit/s
+    # carries (vcan has no bit rate: unpaced, cangen sends ten times more than any CAN
+    # bus can); niced, as on a vehicle the flood comes from another node, not from a
+    # process on apest's CPU. Plus short frames on the wheel-speed id and FD frames on
+    # the pressure id, which do pass apest's filters
+    timeout 60 nice -n 19 cangen vcan0 -g 0.25 -m -I r -L r -D r -i &
     f1=$!
     timeout 60 cangen vcan0 -g 2 -e -I 18FF100B -L 3 -D r -i &
     f2=$!
