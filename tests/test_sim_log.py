@@ -159,14 +159,16 @@ def test_cli_rejects_unknown_scenario(tmp_path: Path) -> None:
 
 #: sha256 (first 16 hex digits) of the 60 s log and truth of seed 1 of each scenario that
 #: existed before the realistic chain (issue 17), made by the code of commit 3d240ac: the
-#: chain must leave them byte for byte as they were
+#: chain must leave them byte for byte as they were. road_realistic's truth alone changed
+#: on purpose: its one-sided knee's application pressure is now its asymptote's intercept
+#: (p_a + knee / 2, issue 17's definition; test_one_sided_knee_truth_is_the_asymptote)
 BEFORE_THE_CHAIN = {
     "all_wheels_flat": ("0b15ca4eaeab756b", "5a10f85e9ebcb446"),
     "coarse_pressure": ("47bf03d5b59ccbbc", "eba2862e0a75862d"),
     "hilly_engine_brake": ("51d0c4f837fe4d88", "3110353502be8966"),
     "no_braking": ("f3b52ae0578fb302", "161fb4e9c2bfea40"),
     "retarder_abs": ("89896930afed86f0", "3a4c74057a2194a0"),
-    "road_realistic": ("3f415a0d85d3a821", "a549e382a8f132c3"),
+    "road_realistic": ("3f415a0d85d3a821", "e7c7af255f7b3b02"),
     "single_wheel": ("5edd3b095c6752c4", "5bbb51cca1f45a75"),
     "test_modes": ("9487a02b4b7ebe6c", "eb34411dc58f0262"),
 }
@@ -183,6 +185,26 @@ def test_older_scenarios_are_unchanged_byte_for_byte(scenario: str, tmp_path: Pa
         hashlib.sha256(truth.read_bytes()).hexdigest()[:16],
     )
     assert got == BEFORE_THE_CHAIN[scenario]
+
+
+def test_one_sided_knee_truth_is_the_asymptote(tmp_path: Path) -> None:
+    """road_realistic's brakes make force from p_a and grow linearly from p_a + knee
+    (quadratic between): the linear part's intercept, the truth, is p_a + knee / 2."""
+    import json
+
+    from apest.sim.brakes import brake_force
+
+    write_outputs("road_realistic", 1, tmp_path / "x.log", tmp_path / "x.json", 60.0)
+    truth = json.loads((tmp_path / "x.json").read_text())
+    for w in truth["wheels"].values():
+        knee, theta = w["knee_bar"], w["application_pressure_bar"]
+        p_a = theta - knee / 2
+        assert knee > 0
+        assert brake_force(p_a, p_a, 1000.0, knee) == 0.0
+        # two points on the linear part: their line meets zero force at the truth
+        f1, f2 = (brake_force(p, p_a, 1000.0, knee) for p in (p_a + knee + 0.1, p_a + knee + 0.3))
+        intercept = (p_a + knee + 0.1) - f1 / ((f2 - f1) / 0.2)
+        assert intercept == pytest.approx(theta, abs=1e-4)
 
 
 def test_every_chain_table_at_its_defaults_changes_nothing(tmp_path: Path) -> None:

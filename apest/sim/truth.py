@@ -22,6 +22,10 @@ truth is byte for byte what it was):
   end) and every event the true ``application_pressure_bar`` of each wheel at its start;
 - ``chain`` lists the chain's drawn parameters, ``load_change`` the stop's load.
 
+The older one-sided knee (``[brakes] knee_bar``, road_realistic: force from p_a, its
+linear part from p_a + knee) is defined the same way: its application pressure is
+p_a + knee / 2, and ``onset_t`` is where force begins.
+
 See docs/simulator.md.
 """
 
@@ -134,7 +138,9 @@ def build_truth(run: Run) -> dict[str, Any]:
         "pressure_step_bar": run.scenario.pressure_step_bar,
         "wheels": {
             w: {
-                "application_pressure_bar": round(pa[i], 4),
+                # a one-sided knee (``knee_bar``: force from p_a, linear from p_a + knee)
+                # has its asymptote's intercept at p_a + knee / 2 (``onset_t``: p_a)
+                "application_pressure_bar": round(pa[i] + 0.5 * truck.knee_bar[i], 4),
                 "brake_gain_n_per_bar": round(truck.brake_gain[i], 1),
                 "tyre_radius_error": round(truck.radius_error[i], 6),
                 "knee_bar": round(truck.knee_bar[i], 4),
