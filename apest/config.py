@@ -88,8 +88,9 @@ class CanConfig:
     #: the DBC's own value tables and ranges for the others
     semantics: Literal["auto", "j1939", "dbc"] = "auto"
     #: onto the 100 Hz tick: "hold" every input's latest sample; "linear": wheel speeds
-    #: interpolated, the core running resample_delay_s behind (apest.core.resample)
-    resample: Literal["hold", "linear"] = "hold"
+    #: interpolated, the core running resample_delay_s behind (apest.core.resample);
+    #: "auto": "linear" for the default profile, "hold" for the thesis's (Config.resample)
+    resample: Literal["auto", "hold", "linear"] = "auto"
     resample_delay_s: float = 0.06
     source_address: int = -1
     output_priority: int = 6
@@ -173,7 +174,15 @@ DEFAULT = EstimatorParams(
     weco=WecoParams(rules=(1, 3), side="lower"),
     event=EventParams(vehicle_braking_freezes_reference=True),
     filter=FilterParams(kind="variance", initial_spread_bar=0.15),
-    onset=OnsetParams(method="fit"),
+    # docs/method.md 2.6-2.8: the axles' loads move, each wheel's lag is learned, and
+    # the fit takes the event up to 1.6 bar (measured in docs/accuracy.md)
+    onset=OnsetParams(
+        method="fit",
+        p_hi_bar=1.6,
+        load_transfer=True,
+        lag_probe_s=0.02,
+        lag_dead_zone_s=0.015,
+    ),
 )
 
 PROFILES: dict[str, EstimatorParams] = {"default": DEFAULT, "thesis": THESIS}
@@ -192,6 +201,16 @@ class Config:
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
     source: str = "built-in defaults"
     base_dir: Path = DATA_DIR
+
+    @property
+    def resample(self) -> Literal["hold", "linear"]:
+        """``can.resample`` with "auto" resolved: wheel speeds interpolated onto the tick
+        for the default profile (a speed sample belongs to its frame's time, not the
+        tick's: docs/method.md), held as the thesis holds them for its profile."""
+        mode = self.can.resample
+        if mode == "auto":
+            return "hold" if self.profile == "thesis" else "linear"
+        return mode
 
     def dbc_path(self) -> Path:
         """The (first) input DBC: relative to the config file's folder, then apest's data."""
@@ -342,6 +361,35 @@ def _validate(cfg: Config) -> None:
         "must be > 0",
     )
     _check(on.body_weight >= 0, "estimator.onset.body_weight", on.body_weight, "must be >= 0")
+    _check(
+        0 <= on.cg_height_over_wheelbase < 1,
+        "estimator.onset.cg_height_over_wheelbase",
+        on.cg_height_over_wheelbase,
+        "must be >= 0 and < 1",
+    )
+    _check(
+        0.1 <= on.front_axle_share <= 0.9,
+        "estimator.onset.front_axle_share",
+        on.front_axle_share,
+        "must be between 0.1 and 0.9",
+    )
+    _check(
+        0 <= on.lag_probe_s <= 0.1,
+        "estimator.onset.lag_probe_s",
+        on.lag_probe_s,
+        "must be between 0 (lags not learned) and 0.1 s",
+    )
+    _check(
+        0 < on.lag_max_s <= 0.5, "estimator.onset.lag_max_s", on.lag_max_s, "must be in (0, 0.5] s"
+    )
+    _check(on.lag_prior_s > 0, "estimator.onset.lag_prior_s", on.lag_prior_s, "must be > 0")
+    _check(0 < on.lag_memory <= 1, "estimator.onset.lag_memory", on.lag_memory, "must be in (0, 1]")
+    _check(
+        0 <= on.lag_dead_zone_s < on.lag_max_s,
+        "estimator.onset.lag_dead_zone_s",
+        on.lag_dead_zone_s,
+        f"must be >= 0 and < lag_max_s ({on.lag_max_s})",
+    )
     _check(
         on.buffer_s > on.pre_s,
         "estimator.onset.buffer_s",

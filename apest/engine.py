@@ -68,7 +68,7 @@ class Engine:
         #: of ``resample_delay`` before each tick (apest.core.resample); None: held
         self.resampler: Resampler | None = None
         self.resample_delay = 0.0
-        if config.can.resample == "linear":
+        if config.resample == "linear":
             names = self.store.names
             self.resample_delay = config.can.resample_delay_s
             interpolated = [n.startswith("speed_") for n in names]

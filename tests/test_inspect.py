@@ -49,7 +49,7 @@ def test_every_role_of_a_foreign_log(
     assert "quirks tolerated in EMS2" in out
     assert "other traffic:" in out and "0x000002A0" in out  # the 29-bit namesake
     assert "all 18 configured inputs found" in out
-    assert 'wheel speeds at 50 Hz: set can.resample = "linear"' in out
+    assert "set can.resample" not in out  # the default interpolates 50 Hz speeds already
 
 
 def test_missing_roles_are_named_and_exit_1(

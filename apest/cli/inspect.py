@@ -224,7 +224,7 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
             )
         elif name.startswith("speed_") and rate is not None and rate < 90.0:
             slow_speeds.append(rate)
-    if slow_speeds and config.can.resample == "hold":
+    if slow_speeds and config.resample == "hold":
         notes.append(
             f'wheel speeds at {min(slow_speeds):.0f} Hz: set can.resample = "linear" to '
             "interpolate them onto the 100 Hz tick (docs/vehicles.md, Rates)"
