@@ -36,6 +36,8 @@ class DenseDesign:
         torque: FloatArray | None,
         driven: npt.NDArray[np.bool_] | None,
         slope: FloatArray | None,
+        transfer: list[float] | None = None,
+        braked: list[int] | None = None,
     ) -> None:
         n, m, wb = speeds.shape[0], params.downsample, params.body_weight
         nb = t.size // m
@@ -51,6 +53,16 @@ class DenseDesign:
         vbar_samples = speeds.mean(axis=0)
         y = np.array([means(speeds[j] - vbar_samples) for j in range(n)])  # n x nb
         self.vbar = means(vbar_samples)
+        # (F2') each braked wheel's slip over its load: 1 / (1 + c_k D) per block, D the
+        # deceleration from the block means 3 blocks either side (fewer at the ends)
+        self.factor = [np.ones(nb) for _ in range(p_hat.shape[0])]
+        if transfer is not None and braked is not None:
+            block_s = (t[-1] - t[0]) / (t.size - 1) * m
+            for b, k in enumerate(braked):
+                for i in range(nb):
+                    lo, hi = max(i - 3, 0), min(i + 3, nb - 1)
+                    decel = (self.vbar[lo] - self.vbar[hi]) / 3.6 / (max(hi - lo, 1) * block_s)
+                    self.factor[b][i] = 1.0 / max(1.0 + transfer[k] * decel, 0.1)
         self.target = np.concatenate([y.ravel(), wb * self.vbar])
         zeros_rel, zeros_body = np.zeros(n * nb), np.zeros(nb)
         fixed = []
@@ -79,7 +91,7 @@ class DenseDesign:
         integral = np.zeros(nb)
         for b, th in enumerate(thetas):
             hinge = np.maximum(self.p_hat[b] - th, 0.0)
-            hv = self.means(hinge) * self.vbar
+            hv = self.means(hinge) * self.vbar * self.factor[b]
             rel = np.zeros((n, nb))
             for j in range(n):
                 rel[j] = (1.0 / n - (1.0 if j == braked[b] else 0.0)) * hv
@@ -113,12 +125,18 @@ def dense_window(
     torque: FloatArray | None,
     driven: npt.NDArray[np.bool_] | None,
     slope: FloatArray | None,
+    transfer: FloatArray | None = None,
+    lags: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, DenseDesign] | None:
     """The fit's window: up to the first sample where a braked wheel's reconstructed
-    pressure reaches p_hi (None if that leaves fewer than 8 blocks): its times, the
-    braked wheels' pressures and the design."""
+    pressure, taken its lag before (F8), reaches p_hi (None if that leaves fewer than 8
+    blocks): its times, the braked wheels' pressures and the design."""
     idx = [j for j in range(speeds_kmh.shape[0]) if braked[j]]
     p_hat = dequantize_rows(t, pressures[idx])
+    if lags is not None:
+        p_hat = np.array(
+            [np.interp(t - lags[j], t, row) for j, row in zip(idx, p_hat, strict=True)]
+        )
     end = t.size
     for i in range(t.size):
         if p_hat[:, i].max() >= params.p_hi_bar:
@@ -134,6 +152,8 @@ def dense_window(
         None if torque is None else torque[:end],
         driven,
         None if slope is None else slope[:end],
+        None if transfer is None else [float(c) for c in transfer],
+        idx,
     )
     return t[:end], p_hat[:, :end], dense
 
@@ -148,6 +168,8 @@ def reference_fit(
     torque: FloatArray | None = None,
     driven: npt.NDArray[np.bool_] | None = None,
     slope: FloatArray | None = None,
+    transfer: FloatArray | None = None,
+    lags: FloatArray | None = None,
     trace: dict[str, object] | None = None,
 ) -> list[tuple[float, float, float, float, bool, str] | None]:
     """What fit_event returns, as (theta, variance, gain, t_cross, ok, why) per wheel.
@@ -158,7 +180,9 @@ def reference_fit(
     idx = [j for j in range(n) if braked[j]]
     if not idx or (speeds_kmh <= 1.0).any():
         return out
-    window = dense_window(t, speeds_kmh, pressures, braked, params, torque, driven, slope)
+    window = dense_window(
+        t, speeds_kmh, pressures, braked, params, torque, driven, slope, transfer, lags
+    )
     if window is None:
         for j in idx:
             out[j] = (float(theta0[j]), math.inf, 0.0, float(t[0]), False, "short_window")

@@ -22,7 +22,7 @@ import synthlog
 from test_daemon_support import running_daemon, wait_for
 
 import apest.core.estimator as estimator_module
-from apest.config import load_config
+from apest.config import load_config, parse_config
 from apest.core.event import EventResult
 from apest.replay.bulk import fast_replay_log
 from apest.replay.streaming import replay_log
@@ -75,7 +75,9 @@ def _status_counts(frames: Path) -> list[int]:
 def test_the_event_is_dropped_counted_and_the_replay_goes_on(
     drive: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: str
 ) -> None:
-    cfg = load_config()
+    # synthlog's slip is km/h per bar whatever the speed (the fit's is a share of it):
+    # the fit stops below its 1.2 bar peak, before the release, where that shows
+    cfg = parse_config("[estimator.onset]\np_hi_bar = 1.0\n")
     clean = replay_log(drive, cfg).report  # the drive without the fault
     reports, frames = [], []
     for name, replay in (("streaming", replay_log), ("fast", fast_replay_log)):

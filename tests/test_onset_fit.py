@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from onset_reference import dense_window, reference_fit
 
 from apest.core.dequantize import dequantize_rows
-from apest.core.onset_design import EventDesign
+from apest.core.onset_design import EventDesign, load_transfer
 from apest.core.onset_fit import WheelFit, _left_out, fit_event, fit_steps
 from apest.core.onset_scores import eliminate, full_fit, profile, whiten
 from apest.core.params import OnsetParams
@@ -303,6 +303,9 @@ def _generated(draw: st.DrawFn) -> tuple[tuple[Any, ...], dict[str, Any]]:
         "torque": torque if regressors != "none" else None,
         "driven": DRIVEN,
         "slope": slope if regressors == "both" else None,
+        # the axles' loads moving (F2') and each wheel's pressure taken its lag before (F8)
+        "transfer": load_transfer([1, 1, 2, 2], 0.3, 0.4) if draw(st.booleans()) else None,
+        "lags": np.round(rng.uniform(-0.05, 0.08, 4), 3) if draw(st.booleans()) else None,
     }
     return args, kw
 

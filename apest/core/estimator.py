@@ -32,6 +32,7 @@ import numpy.typing as npt
 
 from apest.core.event import GATE_REASONS, EventResult
 from apest.core.history import RawHistory, Window
+from apest.core.onset_design import load_transfer
 from apest.core.onset_fit import WheelFit, fit_steps
 from apest.core.params import EstimatorParams
 from apest.core.signals import VEHICLE_INPUTS, SignalStore, wheel_inputs
@@ -121,6 +122,14 @@ class Estimator:
         self._torque = idx.get("wheel_torque")
         self._slope = idx.get("road_slope")
         self._driven = np.array([w.driven for w in params.wheels])
+        on = params.onset
+        self._transfer = (
+            load_transfer(
+                [w.axle for w in params.wheels], on.cg_height_over_wheelbase, on.front_axle_share
+            )
+            if on.load_transfer
+            else None
+        )
         # a running fit: its steps and the events it will settle, per wheel
         self._job: _Job | None = None
         self._job_events: list[list[EventResult]] = []
@@ -251,6 +260,8 @@ class Estimator:
                 tq if np.isfinite(tq).all() else None,
                 self._driven,
                 sl if np.isfinite(sl).all() else None,
+                self._transfer,
+                np.array([0.0 if w.lag is None else w.lag.applied for w in self.wheels]),
             ),
             len(self.wheels),
         )

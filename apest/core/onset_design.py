@@ -13,7 +13,11 @@ samples (F4):
 * body (F3), thesis eq. 29-30 integrated:
   wb vbar = wb (B0 + a0 t + S int(slope) + R int(T) - vbar/n sum_k K_k h_k - G sum_k int(h_k)),
 
-with ``wb`` the body stream's weight. The *fixed* columns (a wheel's intercept c_j,
+with ``wb`` the body stream's weight. Under braking the load moves forward, onto the
+front axle and off the others, and a wheel's slip is its force over its load (F2'):
+with ``load_transfer`` each slip column's hinge is scaled per block by
+1 / (1 + c_k D), D the body's deceleration and c_k the wheel's load transfer
+(:func:`slip_factors`). The *fixed* columns (a wheel's intercept c_j,
 the driven wheels' torque, and the body's 1, t, int(T), int(slope)) do not depend on
 any theta; the columns a theta drives are wheel k's *slip* column (K_k) and its
 *share* of the one brake column (G).
@@ -70,6 +74,55 @@ def block_means(x: FloatArray, m: int) -> FloatArray:
     nb = x.shape[-1] // m
     means: FloatArray = x[..., : nb * m].reshape(*x.shape[:-1], nb, m) @ np.full(m, 1.0 / m)
     return means
+
+
+#: blocks on either side of the deceleration's difference (F2'): 3 blocks of 4 samples
+#: at 100 Hz span 0.24 s, long against the speed noise, short against a brake's rise
+DECEL_HALF_SPAN = 3
+KMH = 1.0 / 3.6  # m/s per km/h
+
+
+def deceleration(vbar: FloatArray, block_s: float, half: int = DECEL_HALF_SPAN) -> FloatArray:
+    """(F2') The body's deceleration (m/s^2, positive when braking) per block: the
+    difference of the mean wheel speed's block means ``half`` blocks either side (fewer
+    at the ends), over their time apart.
+
+    >>> deceleration(np.array([36.0, 35.64, 35.28, 34.92]), 0.1, half=1).round(6).tolist()
+    [1.0, 1.0, 1.0, 1.0]
+    """
+    nb = vbar.size
+    idx = np.arange(nb)
+    lo, hi = np.maximum(idx - half, 0), np.minimum(idx + half, nb - 1)
+    span = np.maximum(hi - lo, 1) * block_s
+    decel: FloatArray = (vbar[lo] - vbar[hi]) * KMH / span
+    return decel
+
+
+def slip_factors(decel: FloatArray, transfer: FloatArray) -> FloatArray:
+    """(F2') Each wheel's slip against its static load, per block (blocks x wheels):
+    1 / (1 + c_k D), with c_k the wheel's load transfer per unit deceleration (s^2/m:
+    positive on the front axle, which gains load, negative behind) and D the body's
+    deceleration, clipped so that no axle goes below a tenth of its load.
+
+    >>> slip_factors(np.array([0.0, 2.0]), np.array([0.08, -0.05])).round(4).tolist()
+    [[1.0, 1.0], [0.8621, 1.1111]]
+    """
+    load: FloatArray = np.maximum(1.0 + decel[:, None] * transfer[None, :], 0.1)
+    return 1.0 / load
+
+
+def load_transfer(axles: Sequence[int], cg_over_wheelbase: float, front_share: float) -> FloatArray:
+    """(F2') c_k per wheel from its axle number (1: the front axle): the static load
+    moves forward by m D h / L under a deceleration D, so the front axle's load
+    changes by h / (L g share) per unit D and the rest's by -h / (L g (1 - share)).
+
+    >>> load_transfer([1, 1, 2, 2], 0.3, 0.4).round(4).tolist()
+    [0.0765, 0.0765, -0.051, -0.051]
+    """
+    g = 9.80665
+    front = cg_over_wheelbase / (g * front_share)
+    rear = -cg_over_wheelbase / (g * (1.0 - front_share))
+    return np.array([front if a == 1 else rear for a in axles], dtype=np.float64)
 
 
 def orthonormal(a: FloatArray) -> FloatArray:
@@ -246,13 +299,17 @@ class EventDesign:
         torque: FloatArray | None,
         driven: BoolArray | None,
         slope: FloatArray | None,
+        transfer: FloatArray | None = None,
     ) -> None:
         """``t`` (T,), ``speeds`` (n x T, km/h), ``p_hat`` (B x T): the braked wheels'
-        pressures, row b of wheel ``braked[b]``; ``torque``, ``slope`` optional (T,)."""
+        pressures, row b of wheel ``braked[b]``; ``torque``, ``slope`` optional (T,);
+        ``transfer`` each wheel's load transfer c_k (:func:`load_transfer`), None for
+        loads that do not move (F2 as it stands)."""
         n = speeds.shape[0]
         m = params.downsample
         wb = params.body_weight
         nb = t.size // m
+        self.params = params
         self.n, self.m, self.nb = n, m, nb
         self.rows = n * nb + nb
         dt = np.zeros(t.size)  # the sample's time step (0 for the first)
@@ -313,6 +370,12 @@ class EventDesign:
         self.block_weights[:, 0] = (vbar[b0:] / m)[:, None]
         self.block_weights[:, 1] = block_dt * (np.arange(m, 0, -1) * (-wb / m))
         self.block_weights[:, 2] = block_dt * -wb
+        # (F2') each braked wheel's slip factor per block from b0, or None (all ones)
+        self.slip_factor: FloatArray | None = None
+        if transfer is not None and on:
+            block_s = float(t[-1] - t[0]) / max(1, t.size - 1) * m
+            decel = deceleration(vbar, block_s)[b0:]
+            self.slip_factor = slip_factors(decel, np.asarray(transfer, dtype=float)[list(braked)])
         self.qb_on = qb[b0:]  # the blocks' rows of the body basis, on x q
         # a slip's coordinates: along qb, then along the intercept's unit column
         self.slip_coordinates = np.vstack([self.qb_on.T, np.full((1, on), 1.0 / math.sqrt(nb))])
@@ -331,7 +394,16 @@ class EventDesign:
         self.r0_brake = np.zeros(self.ng)
         self.r0_brake[:on] = r0_body[b0:]
 
-    def columns(self, wheels: Sequence[int], thetas: FloatArray) -> Columns:
+    def shifted(self, pos: int, row: FloatArray) -> FloatArray:
+        """The samples :meth:`columns` takes of braked wheel ``pos`` if its whole
+        pressure trace were ``row`` (T,), for a probe of its lag (F8)."""
+        out = self.pressures.copy()
+        out[:, pos] = row[self.b0 * self.m : self.nb * self.m]
+        return out
+
+    def columns(
+        self, wheels: Sequence[int], thetas: FloatArray, pressures: FloatArray | None = None
+    ) -> Columns:
         """The columns (:class:`Columns`, D x wheel x candidate) of the braked wheels at
         positions ``wheels``, each at its row of ``thetas`` (len(wheels) x C).
 
@@ -339,16 +411,19 @@ class EventDesign:
         m samples, one batched matrix product for all hinges; the running integral's
         block means, the block's own part plus the steps of the blocks before (a
         cumulative sum); (F5) the coordinates along qb and the intercept, and the
-        torque feature; then the products with themselves and with r0.
+        torque feature; then the products with themselves and with r0. ``pressures``:
+        the samples to take instead of the event's (:meth:`shifted`).
         """
         wheels = list(wheels)
         nw, n_cand = len(wheels), thetas.shape[-1]
         on, q, m, ns, ng = self.on, self.q, self.m, self.ns, self.ng
         x = nw * n_cand
-        p = self.pressures[:, wheels, None]  # (on m) x nw x 1
+        p = (self.pressures if pressures is None else pressures)[:, wheels, None]
         hinge = np.maximum(p - thetas.reshape(nw, n_cand), 0.0)  # (F1), (on m) x nw x C
         sums = np.matmul(self.block_weights, hinge.reshape(on, m, x))  # on x 3 x X
         hb, own_part, steps = sums[:, 0], sums[:, 1], sums[:, 2]
+        if self.slip_factor is not None:  # (F2') each wheel's slip against its load
+            hb = hb * np.repeat(self.slip_factor[:, wheels], n_cand, axis=1)
         entries = np.empty((ns + ng + len(SCALARS), x))
         slip, brake = entries[:ns], entries[ns : ns + ng]
         slip[:on] = hb

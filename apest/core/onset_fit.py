@@ -39,7 +39,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Generator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -59,6 +59,9 @@ class WheelFit:
 
     ``ok`` False says why not (``why``); ``detail`` is what the estimator adds to a
     fit that raised (``why = "error"``): the exception and its traceback, as text.
+    ``probe``: the fit's SS, in noise variances, with this wheel's pressure lagged by
+    its lag less, as, and more than the fit took it (F8), each at its best theta;
+    empty when not probed.
     """
 
     theta: float
@@ -68,6 +71,7 @@ class WheelFit:
     ok: bool
     why: str = ""
     detail: str = ""
+    probe: tuple[float, ...] = ()
 
 
 def fit_event(
@@ -80,9 +84,13 @@ def fit_event(
     torque: FloatArray | None = None,
     driven: BoolArray | None = None,
     slope: FloatArray | None = None,
+    transfer: FloatArray | None = None,
+    lags: FloatArray | None = None,
 ) -> list[WheelFit | None]:
     """Fit the thetas of the ``braked`` wheels over one event (see :func:`fit_steps`)."""
-    steps = fit_steps(t, speeds_kmh, pressures, braked, theta0, params, torque, driven, slope)
+    steps = fit_steps(
+        t, speeds_kmh, pressures, braked, theta0, params, torque, driven, slope, transfer, lags
+    )
     while True:
         try:
             next(steps)
@@ -101,6 +109,8 @@ def fit_steps(
     torque: FloatArray | None = None,
     driven: BoolArray | None = None,
     slope: FloatArray | None = None,
+    transfer: FloatArray | None = None,
+    lags: FloatArray | None = None,
 ) -> Generator[None, None, list[WheelFit | None]]:
     """Fit the thetas of the ``braked`` wheels over one event (None for the others).
 
@@ -110,7 +120,11 @@ def fit_steps(
     on, all finite; the window is cut where a braked wheel reaches ``p_hi_bar``.
     ``theta0`` is one start of the descent (the current estimates; the best common
     theta is the other). ``torque`` (driveline torque at the ``driven`` wheels) and
-    ``slope`` (% grade) are optional regressors.
+    ``slope`` (% grade) are optional regressors. ``transfer``: each wheel's load
+    transfer per unit deceleration (:func:`apest.core.onset_design.load_transfer`),
+    None for static loads (F2'). ``lags``: each wheel's lag from its pressure signal to
+    its slip (s, F8): the fit takes the pressure as it was that long before; with
+    ``params.lag_probe_s`` each wheel's fit is probed that much either side of it.
 
     The steps: the window (:func:`_window`); the design and every braked wheel's
     columns on the coarse grid (:mod:`apest.core.onset_design`); the start
@@ -123,21 +137,32 @@ def fit_steps(
     if not idx_b or np.any(speeds_kmh <= 1.0):
         return out
     _check_finite(t=t, speeds_kmh=speeds_kmh, pressures=pressures, torque=torque, slope=slope)
-    end, p_hat = _window(t, pressures[idx_b], params)
+    lag_b = np.zeros(len(idx_b)) if lags is None else np.asarray(lags, dtype=float)[idx_b]
+    end, p_hat, p_full = _window(t, pressures[idx_b], lag_b, params)
     if end // params.downsample < 8:
         for j in idx_b:
             out[j] = WheelFit(float(theta0[j]), np.inf, 0.0, float(t[0]), False, "short_window")
         return out
-    des = EventDesign(
-        t[:end],
-        speeds_kmh[:, :end],
-        p_hat,
-        idx_b,
-        params,
-        None if torque is None else torque[:end],
-        driven,
-        None if slope is None else slope[:end],
-    )
+    full_end = end
+    if params.release_drop_bar > 0.0:  # the application only: up to the release
+        end = max(min(end, _released(p_hat, params.release_drop_bar)), 8 * params.downsample)
+        end = min(end, full_end)
+
+    def design(stop: int) -> EventDesign:
+        return EventDesign(
+            t[:stop],
+            speeds_kmh[:, :stop],
+            p_hat[:, :stop],
+            idx_b,
+            params,
+            None if torque is None else torque[:stop],
+            driven,
+            None if slope is None else slope[:stop],
+            transfer,
+        )
+
+    des = design(end)
+    p_hat = p_hat[:, :end]
     hi = params.p_hi_bar - 0.05  # the highest theta searched
     coarse = np.arange(0.0, hi + 1e-9, params.coarse_step_bar)
     theta0_b = np.clip(np.asarray(theta0, dtype=float)[idx_b], 0.0, hi)  # by braked position
@@ -149,7 +174,19 @@ def fit_steps(
     current = grid.candidates(start)  # every wheel's column at its theta
     yield
     theta, current, profiles = _descend(des, grid, coarse, theta, current, params, hi)
-    fits = _verdicts(des, t[:end], p_hat, theta, current, profiles, params, hi)
+    fits, sigma2 = _verdicts(des, t[:end], p_hat, theta, current, profiles, params, hi)
+    if params.lag_probe_s > 0.0 and any(f.ok for f in fits):
+        # the lags are probed over the whole window, release included (F8)
+        if full_end > end:
+            des = design(full_end)
+            current = des.columns(range(nbr), np.array(theta)[:, None]).candidates(0)
+            trial = Columns(current.entries[:, :, None], des.ns, des.ng)
+            ss_full = float(full_fit(des, trial)[0][0])
+            sigma2 = ss_full / max(1, des.rows - (des.n_fixed + 2 * nbr + 1))
+        for pos, fit in enumerate(fits):
+            if fit.ok and sigma2 > 0.0:
+                probe = _probe_lag(des, t, p_full[pos], lag_b[pos], pos, fit.theta, current)
+                fits[pos] = replace(fit, probe=tuple(float(ss) / sigma2 for ss in probe))
     for pos, k in enumerate(idx_b):
         out[k] = fits[pos]
     return out
@@ -163,14 +200,67 @@ def _check_finite(**arrays: FloatArray | None) -> None:
             raise ValueError(f"fit_steps: {name} is not finite")
 
 
-def _window(t: FloatArray, pressures: FloatArray, params: OnsetParams) -> tuple[int, FloatArray]:
-    """The braked wheels' pressures below the truncation step (:mod:`dequantize`), and
-    the window's end: the first sample where one reaches ``p_hi_bar``, above which
-    the brake is no longer linear (F1). Returns the end and the pressures up to it."""
+def _window(
+    t: FloatArray, pressures: FloatArray, lags: FloatArray, params: OnsetParams
+) -> tuple[int, FloatArray, FloatArray]:
+    """The braked wheels' pressures below the truncation step (:mod:`dequantize`), each
+    as it was its lag before (F8: :func:`lagged`), and the window's end: the first
+    sample where one reaches ``p_hi_bar``, above which the brake is no longer linear
+    (F1). Returns the end, the pressures up to it, and the dequantised pressures whole
+    (for the lag probes)."""
     p_hat = dequantize_rows(t, pressures)  # row b: the b-th braked wheel
-    reach = np.flatnonzero(np.max(p_hat, axis=0) >= params.p_hi_bar)
+    shifted = np.array([lagged(t, row, lag) for row, lag in zip(p_hat, lags, strict=True)])
+    reach = np.flatnonzero(np.max(shifted, axis=0) >= params.p_hi_bar)
     end = int(reach[0]) if reach.size else t.size
-    return end, p_hat[:, :end]
+    return end, shifted[:, :end], p_hat
+
+
+def _released(p: FloatArray, drop_bar: float) -> int:
+    """The first sample at which a braked wheel's pressure has fallen ``drop_bar`` below
+    the highest it had reached (the release has begun); the length if none has."""
+    down = np.flatnonzero(np.any(p < np.maximum.accumulate(p, axis=1) - drop_bar, axis=0))
+    return int(down[0]) if down.size else p.shape[1]
+
+
+def lagged(t: FloatArray, p: FloatArray, lag: float) -> FloatArray:
+    """(F8) The pressure trace ``p`` as it was ``lag`` seconds before (after, for a
+    negative lag), linearly interpolated; the ends held.
+
+    >>> lagged(np.arange(5) * 0.01, np.arange(5.0), 0.02).round(9).tolist()
+    [0.0, 0.0, 0.0, 1.0, 2.0]
+    """
+    if lag == 0.0:
+        return p
+    moved: FloatArray = np.interp(t - lag, t, p)
+    return moved
+
+
+#: the probe's theta grid around the fitted theta: +-PROBE_SPAN_BAR in steps of PROBE_STEP_BAR
+PROBE_SPAN_BAR, PROBE_STEP_BAR = 0.12, 0.004
+
+
+def _probe_lag(
+    des: EventDesign,
+    t: FloatArray,
+    p_full: FloatArray,
+    lag: float,
+    pos: int,
+    theta: float,
+    current: Columns,
+) -> list[float]:
+    """(F8) The fit's SS with braked wheel ``pos``'s pressure lagged by ``lag`` less the
+    probe, ``lag``, and ``lag`` plus the probe (``des``'s params), each the least over
+    a grid of thetas around ``theta`` (the lag and the theta trade off), the other
+    wheels as fitted."""
+    elim = eliminate(des, current, pos)
+    grid = np.arange(theta - PROBE_SPAN_BAR, theta + PROBE_SPAN_BAR + 1e-9, PROBE_STEP_BAR)
+    grid = grid[grid >= 0.0][None, :]
+    out = []
+    for step in (-1.0, 0.0, 1.0):
+        row = lagged(t, p_full, lag + step * des.params.lag_probe_s)
+        cols = des.columns([pos], grid, des.shifted(pos, row)).at(0)
+        out.append(float(profile(cols, elim).min()))
+    return out
 
 
 def _start(
@@ -267,8 +357,8 @@ def _verdicts(
     profiles: dict[int, tuple[FloatArray, FloatArray]],
     params: OnsetParams,
     hi: float,
-) -> list[WheelFit]:
-    """Each braked wheel's :class:`WheelFit`.
+) -> tuple[list[WheelFit], float]:
+    """Each braked wheel's :class:`WheelFit`, and the noise variance sigma^2.
 
     The fit at the thetas and, per wheel, the fit without its brake at all (its hinge
     zero: no slip and no share of the brake column); the evidence for a wheel's
@@ -309,7 +399,7 @@ def _verdicts(
         fits.append(
             WheelFit(theta[pos], var, float(k_slips[pos]), float(t_cross[pos]), not why, why)
         )
-    return fits
+    return fits, sigma2
 
 
 def _left_out(current: Columns) -> Columns:

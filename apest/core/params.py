@@ -119,6 +119,22 @@ class OnsetParams:
     variance_inflation: float = 2.0  # residuals are not quite white
     body_weight: float = 3.0  # weight of the body-speed stream against the relative ones
     buffer_s: float = 30.0  # raw samples kept for the fit (longer events are rejected)
+    #: the slip of a wheel follows its axle's load as it shifts forward under braking
+    #: (F2'); the truck's centre-of-gravity height over its wheelbase and the front
+    #: axle's share of the static load set by how much
+    load_transfer: bool = False
+    cg_height_over_wheelbase: float = 0.3
+    front_axle_share: float = 0.4
+    #: each wheel's lag between its pressure signal and its slip (F8): probed this far
+    #: either side of the wheel's current estimate at every fit, 0 to not learn it
+    lag_probe_s: float = 0.0
+    lag_max_s: float = 0.12  # a learned lag stays within +-this
+    lag_prior_s: float = 0.03  # the prior's spread around no lag
+    lag_memory: float = 0.99  # a fit's weight in the lag estimate decays by this per fit
+    lag_dead_zone_s: float = 0.0  # a learned lag is applied less this much (0 inside it)
+    #: the fit takes the application only, up to where a pressure has fallen this far
+    #: below its highest (the release has begun); 0: the release too
+    release_drop_bar: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

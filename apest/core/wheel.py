@@ -35,6 +35,7 @@ from apest.core.cusum import LowerCusum
 from apest.core.delay import DelayLine
 from apest.core.derivative import SymmetricDifference
 from apest.core.event import EventResult, WheelState
+from apest.core.lag import LagEstimator
 from apest.core.observer import AccelerationObserver
 from apest.core.onset_fit import WheelFit
 from apest.core.params import EstimatorParams
@@ -100,6 +101,7 @@ class WheelEstimator:
         "deriv",
         "filter",
         "in_event",
+        "lag",
         "last_acc",
         "last_observed",
         "last_p",
@@ -146,6 +148,20 @@ class WheelEstimator:
             )
         else:
             self.filter = RecursiveFilter(f.initial_bar, f.kd, f.initial_spread_bar)
+        on = params.onset
+        #: the wheel's lag from its pressure signal to its slip (F8), if it is learned
+        self.lag = (
+            LagEstimator(
+                on.lag_probe_s,
+                on.lag_max_s,
+                on.lag_prior_s,
+                on.lag_memory,
+                on.variance_inflation,
+                on.lag_dead_zone_s,
+            )
+            if on.method == "fit" and on.lag_probe_s > 0.0
+            else None
+        )
         #: events waiting for the event fit (``onset.method = "fit"``), else unused
         self.pending: list[EventResult] | None = [] if params.onset.method == "fit" else None
         self._thr = e.pressure_threshold_bar
@@ -483,6 +499,8 @@ class WheelEstimator:
                 )
             else:
                 self._observe(replace(ev, t=fit.t_cross, pressure_bar=fit.theta), fit.variance, out)
+        if self.lag is not None and fit is not None and fit.ok and fit.probe:
+            self.lag.update(self.lag.applied, fit.probe)
 
     def _observe(self, ev: EventResult, var: float | None, out: list[EventResult]) -> None:
         """Check an observation's plausibility, feed the filter, emit the result."""
@@ -503,6 +521,8 @@ class WheelEstimator:
 
     def state_dict(self) -> dict[str, float]:
         d = self.filter.state()
+        if self.lag is not None:
+            d.update(self.lag.state())
         d["implausible"] = self._implausible
         if self.last_observed is not None:
             d["last_observed"] = self.last_observed
@@ -516,6 +536,8 @@ class WheelEstimator:
             raise ValueError(f"implausible {implausible!r} is not a count")
         if lo is not None and not (lo == lo and 0.0 <= float(lo) <= 64.0):
             raise ValueError(f"last_observed {lo!r} is not a pressure")
+        if self.lag is not None:
+            self.lag.restore(d)
         self.filter.restore(d)
         self._implausible = int(implausible)
         self.last_observed = None if lo is None else float(lo)
