@@ -235,8 +235,9 @@ def lagged(t: FloatArray, p: FloatArray, lag: float) -> FloatArray:
     return moved
 
 
-#: the probe's theta grid around the fitted theta: +-PROBE_SPAN_BAR in steps of PROBE_STEP_BAR
-PROBE_SPAN_BAR, PROBE_STEP_BAR = 0.12, 0.004
+#: the probe's theta grid around the fitted theta: +-PROBE_SPAN_BAR in steps of
+#: PROBE_STEP_BAR, its least refined by the parabola through it and its neighbours
+PROBE_SPAN_BAR, PROBE_STEP_BAR = 0.08, 0.008
 
 
 def _probe_lag(
@@ -259,8 +260,25 @@ def _probe_lag(
     for step in (-1.0, 0.0, 1.0):
         row = lagged(t, p_full, lag + step * des.params.lag_probe_s)
         cols = des.columns([pos], grid, des.shifted(pos, row)).at(0)
-        out.append(float(profile(cols, elim).min()))
+        out.append(_least(profile(cols, elim)))
     return out
+
+
+def _least(ss: FloatArray) -> float:
+    """The least of a profile sampled on an even grid: at its lowest point, lowered to
+    the vertex of the parabola through it and its neighbours where that is convex.
+
+    >>> _least(np.array([4.0, 1.0, 0.0, 1.0, 4.0]) + 2.0), _least(np.array([3.0, 1.5, 1.0, 2.5]))
+    (2.0, 0.9375)
+    """
+    i = int(ss.argmin())
+    low = float(ss[i])
+    if 0 < i < ss.size - 1:
+        a, b, c = float(ss[i - 1]), low, float(ss[i + 1])
+        curvature = a - 2.0 * b + c
+        if curvature > 0.0 and math.isfinite(curvature):
+            return b - (c - a) ** 2 / (8.0 * curvature)
+    return low
 
 
 def _start(
