@@ -13,6 +13,8 @@ STAMP := $(VENV)/.installed
 # uv never downloads a Python of its own: it uses $(PYTHON).
 export UV_PYTHON_DOWNLOADS := never
 export UV_PYTHON := $(PYTHON)
+# compile the installed packages' bytecode once, at install, not at every first import
+export UV_COMPILE_BYTECODE := 1
 # the tests that build apest's wheel find uv here
 export APEST_UV := $(abspath $(UV))
 
