@@ -52,3 +52,23 @@ def j1939(log: Path, out_dir: Path) -> tuple[Path, Any]:
         tmp.rename(dst)
     text = f'preset = "j1939"\n\n[can]\ndbc = "{J1939_DBC}"\n'
     return dst, parse_config(text, source="j1939 preset")
+
+
+def coach_files(log: Path, out_dir: Path) -> tuple[Path, Path, list[str]]:
+    """:func:`coach` as files for a command line: the log, its config, its DBCs."""
+    import foreign_layout
+
+    dst, _ = coach(log, out_dir, resample="auto")
+    cfg = out_dir / "coach.toml"
+    cfg.write_text(foreign_layout.config_text())
+    return dst, cfg, [str(foreign_layout.CHASSIS), str(foreign_layout.POWERTRAIN)]
+
+
+def j1939_files(log: Path, out_dir: Path) -> tuple[Path, Path, list[str]]:
+    """:func:`j1939` as files for a command line: the log, its config, its DBC."""
+    from test_j1939 import J1939_DBC
+
+    dst, _ = j1939(log, out_dir)
+    cfg = out_dir / "j1939.toml"
+    cfg.write_text(f'preset = "j1939"\n\n[can]\ndbc = "{J1939_DBC}"\n')
+    return dst, cfg, [str(J1939_DBC)]

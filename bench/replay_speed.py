@@ -25,6 +25,16 @@ The logs (``--logs``, comma-separated):
         [--logs all_wheels_flat,road_realistic,stress] [--repeat 3] [--cache out/bench] [--profile]
 
 ``--profile`` adds the fast path's cProfile top functions (the core's share) for each log.
+
+``--whole-process`` times whole processes instead, as a user runs them, start-up
+included, interleaved (one run of each in turn, ``--repeat`` rounds, median), on the
+1-hour simulated drive in three layouts: apest's own (the contract's), the J1939
+preset's, and a foreign car-style bus (11-bit ids, Motorola 50 Hz speeds, multiplexed
+kPa pressures, unrelated traffic: tests/foreign_layout.py):
+
+- the plain loop (bench/_plain_loop.py: ``can.LogReader`` + cantools per frame);
+- ``apest replay LOG --config CFG --json REPORT -q``;
+- the file's raw read and split (``numpy.fromfile`` and its line ends): the floor.
 """
 
 from __future__ import annotations
@@ -167,9 +177,74 @@ def bench_log(name: str, path: Path, profiles: list[str], repeat: int, profile: 
     return summary
 
 
+RAW_SPLIT = (
+    "import sys, numpy as np; b = np.fromfile(sys.argv[1], dtype=np.uint8); "
+    "print(np.flatnonzero(b == 10).size)"
+)
+
+
+def _run(cmd: list[str]) -> float:
+    """Seconds the whole process ``cmd`` took (it must succeed)."""
+    import subprocess
+
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def whole_process(minutes: float, repeat: int, cache: Path) -> None:
+    """The ``--whole-process`` tables (see the module doc)."""
+    import statistics
+    import sys
+
+    from _foreign import coach_files, j1939_files
+
+    from apest.config import BUILTIN_DBC
+
+    base = resolve_log("all_wheels_flat", minutes, cache)
+    layouts = [
+        ("apest (contract)", base, None, [str(BUILTIN_DBC)]),
+        ("J1939 preset", *j1939_files(base, cache)),
+        ("foreign bus", *coach_files(base, cache)),
+    ]
+    apest = str(Path(sys.executable).parent / "apest")
+    plain = [sys.executable, str(Path(__file__).parent / "_plain_loop.py")]
+    print(f"\n## Whole processes, {minutes:g}-minute all_wheels_flat drive, median of {repeat}\n")
+    print(
+        "| layout | frames | plain loop s | apest replay s | raw read+split s | apest vs plain "
+        "| apest vs raw |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for name, log, cfg, dbcs in layouts:
+        with open(log, "rb") as fh:
+            frames = sum(1 for _ in fh)
+        replay = [apest, "replay", str(log), "-q", "--json", str(cache / "whole.json")]
+        if cfg is not None:
+            replay += ["--config", str(cfg)]
+        cmds = {
+            "plain": [*plain, str(log), *dbcs],
+            "apest": replay,
+            "raw": [sys.executable, "-c", RAW_SPLIT, str(log)],
+        }
+        times: dict[str, list[float]] = {k: [] for k in cmds}
+        for _ in range(repeat):
+            for k, cmd in cmds.items():
+                times[k].append(_run(cmd))
+        med = {k: statistics.median(v) for k, v in times.items()}
+        print(
+            f"| {name} | {frames:,} | {med['plain']:.2f} | {med['apest']:.2f} | {med['raw']:.2f} "
+            f"| {med['plain'] / med['apest']:.1f}x | {med['apest'] / med['raw']:.1f}x |"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument(
+        "--whole-process",
+        action="store_true",
+        help="time whole processes (start-up included) in three layouts instead",
+    )
     ap.add_argument("--profile", action="store_true", help="cProfile the fast path too")
     ap.add_argument("--profiles", default="default,thesis", help="estimator profiles to time")
     ap.add_argument(
@@ -184,6 +259,9 @@ def main() -> None:
         help="simulator scenarios, 'stress' (all four wheels every 9 s) or candump -l files",
     )
     args = ap.parse_args()
+    if args.whole_process:
+        whole_process(args.minutes, max(3, args.repeat), args.cache)
+        return
     profiles = args.profiles.split(",")
     names = args.logs.split(",")
     paths = [resolve_log(name, args.minutes, args.cache) for name in names]  # made before timing
