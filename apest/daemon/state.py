@@ -68,7 +68,7 @@ def fingerprint_parts(config: Config) -> dict[str, Any]:
         "inputs": {n: r for n, r in sorted(config.inputs.items()) if r},
         "estimator": dataclasses.asdict(config.estimator),
         "match": [config.can.match, config.can.source_address],
-        "dbc_sha256": _sha256_file(config.dbc_path()),
+        "dbc_sha256": [_sha256_file(p) for p in config.dbc_paths()],  # every DBC merged
     }
 
 
