@@ -50,8 +50,9 @@ typecheck: $(STAMP)
 unit: $(STAMP)
 	$(BIN)/pytest -q --doctest-modules apest tests
 
+# under make test the VM tests must run: one that cannot boot fails, it does not skip
 test: $(STAMP)
-	$(MAKE) --no-print-directory check
+	APEST_REQUIRE_VM=1 $(MAKE) --no-print-directory check
 
 # The installed versions, one line each, and their hash (CI prints both).
 freeze: $(STAMP)
