@@ -38,7 +38,9 @@ def _row_path(t: np.ndarray, p: np.ndarray, step: float | None) -> np.ndarray:
     level = np.round(p / step) * step
     if not np.any(np.diff(level)):
         return dq._no_change(level, step)
-    return dq._interpolated(t, level, step)
+    rec = dq._interpolated(t, level, step)
+    dq._peaks(t, level, step, rec)  # the row path too raises the peaks
+    return rec
 
 
 @pytest.mark.parametrize("seed", range(40))
@@ -69,3 +71,16 @@ def test_estimate_steps_per_row() -> None:
     p = np.array([[0.0, 0.05, 0.1, 0.1, 0.15], [0.0, 0.02, 0.07, 0.07, 0.07], [0.3] * 5])
     assert dq.estimate_steps(p).tolist() == [0.05, 0.02, 0.001]
     assert [dq.estimate_step(row) for row in p] == [0.05, 0.02, 0.001]
+
+
+def test_a_held_peak_is_read_at_the_middle_of_its_step() -> None:
+    """A ramp to a hold inside a step, and back: the hold is read at L + step / 2, not at
+    L as the crossings alone read it, and the ramps on either side are untouched."""
+    t = np.arange(0.0, 3.0, 0.01)
+    true = np.clip(np.minimum(2.0 * (t - 0.5), 0.83 - 2.0 * (t - 2.0)), 0.0, 0.83)
+    floored = np.floor(true / 0.05 + 1e-9) * 0.05
+    rec = dq.dequantize(t, floored)
+    hold = (t > 1.0) & (t < 1.9)
+    assert np.abs(rec[hold] - 0.825).max() < 1e-9  # 0.80 + 0.025: the truth is 0.83
+    ramp = (t > 0.6) & (t < 0.85)
+    assert np.abs(rec[ramp] - true[ramp]).max() < 0.011

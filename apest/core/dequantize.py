@@ -100,7 +100,47 @@ def dequantize_rows(t: FloatArray, p: FloatArray, step: float | None = None) -> 
             out[r] = _no_change(level[i], float(st[i, 0]))
         else:
             out[r] = _interpolated(t, level[i], float(st[i, 0]))
+        if count[i] >= 2:
+            _peaks(t, level[i], float(st[i, 0]), out[r])
     return out
+
+
+def _peaks(t: FloatArray, level: FloatArray, step: float, rec: FloatArray) -> None:
+    """Raise each peak of ``rec`` (in place) to where the readings put it.
+
+    Where the reading rises to L and later falls from it, the truth went above L and
+    came back below it, and stayed below L + step: the crossings alone leave the top
+    flat at L, half a step too low on average (a held brake pressure, read a step's
+    half low, reads the brake's force as that much later). The top is raised to
+    L + step / 2, reached at the slopes of the crossings on either side (a trapezoid;
+    a short peak stays a triangle under it).
+
+    >>> t = np.arange(12) * 0.1
+    >>> lv = np.array([0, 0, 0.5, 0.5, 1, 1, 1, 1, 0.5, 0.5, 0, 0]) * 0.1
+    >>> rec = np.interp(t, [0.15, 0.35, 0.75, 0.95], [0.05, 0.1, 0.1, 0.05])
+    >>> _peaks(t, lv, 0.05, rec); rec[4:8].round(4).tolist()
+    [0.1125, 0.125, 0.125, 0.1125]
+    """
+    change = np.flatnonzero(level[1:] != level[:-1]) + 1
+    if change.size < 2:
+        return
+    anchor_t = t[change] - 0.5 * (t[change] - t[change - 1])
+    rising = level[change] > level[change - 1]
+    for i in range(change.size - 1):
+        if not (rising[i] and not rising[i + 1]):
+            continue  # a peak: the reading rises to L at change i, falls from it at i + 1
+        a, b = int(change[i]), int(change[i + 1])
+        s_up = s_down = math.inf  # unknown: the half step alone limits the top
+        if i >= 1 and rising[i - 1] and anchor_t[i] > anchor_t[i - 1]:
+            s_up = step / float(anchor_t[i] - anchor_t[i - 1])
+        if i + 2 < change.size and not rising[i + 2] and anchor_t[i + 2] > anchor_t[i + 1]:
+            s_down = step / float(anchor_t[i + 2] - anchor_t[i + 1])
+        base, ts = float(level[a]), t[a:b]
+        top = np.minimum(
+            base + 0.5 * step,
+            np.minimum(base + s_up * (ts - anchor_t[i]), base + s_down * (anchor_t[i + 1] - ts)),
+        )
+        rec[a:b] = np.clip(np.maximum(rec[a:b], top), base, base + step * (1.0 - 1e-6))
 
 
 def _no_change(level: FloatArray, step: float) -> FloatArray:
