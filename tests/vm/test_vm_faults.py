@@ -620,8 +620,10 @@ def test_kill_during_a_save(faults: FaultRun) -> None:
     row.check_ran()
     assert row.text("mainpid.txt") != row.text("mainpid-after.txt")
     assert ".tmp" in row.text("ls-before.txt")  # the kill came in the middle of a save
-    old = json.loads(row.text("after-kill.json"))  # the old file, whole
-    assert old["wheels"] == SEED
+    old = json.loads(row.text("after-kill.json"))  # the old file, whole: the seed's
+    assert set(old["wheels"]) == set(SEED)  # values, plus what the daemon adds (lag state)
+    for w, seed in SEED.items():
+        assert {k: old["wheels"][w][k] for k in seed} == seed, (w, old["wheels"][w])
     torn = (row.dir / "torn.tmp").read_text()
     with pytest.raises(ValueError):
         json.loads(torn)  # what the kill interrupted really was half a file
