@@ -115,6 +115,19 @@ class BlockState:
     pending_v: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
+def place(
+    arrived: IntArray, stamps: FloatArray, bounds: IntArray, tau: FloatArray
+) -> tuple[IntArray, IntArray]:
+    """For each of a block's samples, the first tick it has arrived by and the first
+    tick whose ``tau`` is not before its stamp (:func:`resample_block`'s two searches;
+    one message's signals share them, which saves a replay of the contract layout
+    about a tenth of its fill time)."""
+    return (
+        np.searchsorted(bounds, arrived, side="right"),
+        np.searchsorted(tau, stamps, side="left"),
+    )
+
+
 def resample_block(
     state: BlockState,
     arrived: IntArray,
@@ -123,23 +136,24 @@ def resample_block(
     bounds: IntArray,
     tau: FloatArray,
     interpolated: bool,
+    placed: tuple[IntArray, IntArray] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """:meth:`Resampler.fill` at each ``tau[k]`` for one input, as arrays.
 
     ``arrived[j]`` is the position of sample j among the block's frames (increasing),
     ``bounds[k]`` how many of the block's frames arrived before tick k, ``tau`` the
     ticks' times minus the delay (increasing). Returns (values, times) per tick and
-    leaves ``state`` as the block leaves the input.
+    leaves ``state`` as the block leaves the input. ``placed``, if given, is
+    :func:`place` of (arrived, stamps): the signals of one message share it.
     """
     n_old = len(state.pending_t)
     all_t = np.concatenate(([state.held_t], state.pending_t, stamps))
     all_v = np.concatenate(([state.held_v], state.pending_v, samples))
     n_ticks = len(tau)
     # the first tick at which each sample is eligible: arrived, and stamped by then
-    arrive = np.concatenate(
-        (np.zeros(1 + n_old, dtype=np.int64), np.searchsorted(bounds, arrived, side="right"))
-    )
-    due = np.searchsorted(tau, all_t, side="left")
+    arrive_new, due_new = place(arrived, stamps, bounds, tau) if placed is None else placed
+    arrive = np.concatenate((np.zeros(1 + n_old, dtype=np.int64), arrive_new))
+    due = np.concatenate((np.searchsorted(tau, all_t[: 1 + n_old], side="left"), due_new))
     due[0] = 0  # the held sample is eligible already
     eligible = np.minimum(np.maximum(arrive, due), n_ticks)
     best = np.full(n_ticks + 1, -1, dtype=np.int64)

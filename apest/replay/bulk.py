@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 
 from apest.config import Config
 from apest.core.event import EventResult
-from apest.core.resample import BlockState, resample_block
+from apest.core.resample import BlockState, place, resample_block
 from apest.engine import Engine
 from apest.io.bulkcandump import CHUNK_BYTES, Chunk, iter_chunks
 from apest.io.bulkdecode import decode_message, supported
@@ -253,7 +253,8 @@ class _Filler:
             frames = chunk.payload[rows]
             ft = chunk.t[rows]
             # per tick, how many frames of m come before it: 0 keeps the value held
-            pick_all = np.searchsorted(rows, b, side="left")
+            # (resampling places the samples itself)
+            pick_all = rows if self.resampled is not None else np.searchsorted(rows, b, "left")
             for col, _sig, sub, v, oor in decode_message(dec, frames):
                 if sub is None:
                     pick, tt = pick_all, ft
@@ -290,10 +291,14 @@ class _Filler:
             assert ticks is not None
             tau = ticks - self.delay
             none = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+            placed: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
             for col, state in enumerate(self.resampled):
                 pos, st, sv = samples.get(col, none)
+                key = id(pos)  # one message's unmultiplexed signals share their arrays
+                if key not in placed:
+                    placed[key] = place(pos, st, b, tau)
                 vals[col], times[col] = resample_block(
-                    state, pos, st, sv, b, tau, self.interpolated[col]
+                    state, pos, st, sv, b, tau, self.interpolated[col], placed[key]
                 )
         else:
             held = np.flatnonzero(~filled)  # inputs no frame of this chunk wrote
