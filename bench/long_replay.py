@@ -1,0 +1,140 @@
+"""RSS over a long drive (issue 19): one engine streams a simulated 24 h, as the daemon runs.
+
+One hour is simulated once (``apest simulate``'s scenario, cached under out/bench);
+the log is then read frame by frame (never held in memory) and fed to one
+:class:`~apest.engine.Engine` ``--hours`` times, each pass's timestamps shifted by
+its length, on the streaming replay's 10 ms ticks (:class:`~apest.replay.ticks.TickClock`,
+as ``apest replay --strict`` and the daemon tick it). VmRSS (/proc/self/status) is
+sampled at the start and after every simulated hour. Prints the samples, the
+least-squares slope in MB/h from hour 2 on (the warm-up left out), the peak
+(VmHWM) and the wall time. Prints figures; asserts nothing. The per-buffer check
+is tests/test_bounded_memory.py.
+
+    .venv/bin/python bench/long_replay.py [--hours 24] [--profile default]
+        [--scenario road_realistic] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import math
+import time
+from pathlib import Path
+
+from _drive import sim_log
+
+from apest.config import load_config
+from apest.engine import Engine
+from apest.io.frames import Frame
+from apest.io.logformats import iter_log
+from apest.replay.ticks import TickClock
+
+
+def status_mb(key: str) -> float:
+    """A ``kB`` line of /proc/self/status (VmRSS, VmHWM), in MB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) / 1024.0
+    raise SystemExit(f"/proc/self/status has no {key} line (Linux only)")
+
+
+def slope(xs: list[float], ys: list[float]) -> float:
+    """Least-squares slope of ys over xs (0.0 with fewer than two points).
+
+    >>> slope([2.0, 3.0, 4.0], [10.0, 10.5, 11.0])
+    0.5
+    """
+    n = len(xs)
+    if n < 2:
+        return 0.0
+    mx, my = sum(xs) / n, sum(ys) / n
+    sxx = sum((x - mx) ** 2 for x in xs)
+    return sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx
+
+
+def hour_span(path: Path) -> tuple[float, float]:
+    """The log's first frame time and its length plus one frame period (s)."""
+    lo, hi = math.inf, -math.inf
+    for f in iter_log(path):
+        if isinstance(f, Frame):
+            lo, hi = min(lo, f.t), max(hi, f.t)
+    return lo, hi - lo + 0.01
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=int, default=24)
+    ap.add_argument("--profile", default="default", choices=("default", "thesis"))
+    ap.add_argument("--scenario", default="road_realistic")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--json", type=Path, help="also write the figures to this file")
+    args = ap.parse_args()
+    if args.hours < 1:
+        raise SystemExit("--hours must be >= 1")
+
+    path = sim_log(args.scenario, 60.0, args.seed)
+    t0, length = hour_span(path)
+    engine = Engine(load_config(profile=args.profile))
+    dt = engine.config.estimator.dt
+    clock = TickClock(dt, math.ceil(engine.config.estimator.stale_after_s / dt) + 1)
+    on_frame, tick = engine.on_frame, engine.tick
+    print(f"long replay: {args.hours} x {path.name}, profile {args.profile}, one engine")
+    gc.collect()
+    samples = [(0, status_mb("VmRSS"))]
+    print("| hour | VmRSS MB | events | wall s |")
+    print("|---|---|---|---|")
+    print(f"| 0 | {samples[0][1]:.1f} | 0 | 0 |")
+    events = frames = 0
+    start = time.perf_counter()
+    for hour in range(1, args.hours + 1):
+        shift = (hour - 1) * length - t0
+        for f in iter_log(path):
+            if not isinstance(f, Frame):
+                continue
+            t = f.t + shift
+            for at in clock.ticks_before(t):
+                evs, _out = tick(at)
+                events += len(evs)
+            on_frame(f.can_id, f.data, t, f.extended, f.fd)
+            frames += 1
+        rss = status_mb("VmRSS")
+        samples.append((hour, rss))
+        print(f"| {hour} | {rss:.1f} | {events} | {time.perf_counter() - start:.0f} |", flush=True)
+    wall = time.perf_counter() - start
+    late = [(h, r) for h, r in samples if h >= 2]
+    mb_per_h = slope([float(h) for h, _ in late], [r for _, r in late])
+    peak = status_mb("VmHWM")
+    counts = [w.filter.count for w in engine.estimator.wheels]
+    print(
+        f"slope from hour 2: {mb_per_h:+.3f} MB/h; peak (VmHWM) {peak:.1f} MB; "
+        f"RSS {samples[0][1]:.1f} -> {samples[-1][1]:.1f} MB"
+    )
+    print(
+        f"{frames} frames, {clock.k} ticks, {events} events, observations per wheel {counts}; "
+        f"wall {wall:.0f} s ({args.hours * 3600 / wall:.0f}x real time)"
+    )
+    if args.json:
+        args.json.write_text(
+            json.dumps(
+                {
+                    "log": path.name,
+                    "profile": args.profile,
+                    "hours": args.hours,
+                    "rss_mb": [{"hour": h, "rss_mb": round(r, 2)} for h, r in samples],
+                    "slope_mb_per_h": round(mb_per_h, 4),
+                    "peak_mb": round(peak, 2),
+                    "wall_s": round(wall, 1),
+                    "frames": frames,
+                    "ticks": clock.k,
+                    "events": events,
+                },
+                indent=2,
+            )
+            + "\n"
+        )
+
+
+if __name__ == "__main__":
+    main()
