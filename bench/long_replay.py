@@ -10,8 +10,13 @@ least-squares slope in MB/h from hour 2 on (the warm-up left out), the peak
 (VmHWM) and the wall time. Prints figures; asserts nothing. The per-buffer check
 is tests/test_bounded_memory.py.
 
+``--fast``: the fast replay path instead, as ``apest fleet`` carries a vehicle's state
+over its logs: per hour a fresh engine, restored from the last one's learned state,
+replays the hour's log in bulk (:func:`apest.replay.bulk.replay_with`); the same log
+each hour (its timestamps are not shifted: a carried state holds no time).
+
     .venv/bin/python bench/long_replay.py [--hours 24] [--profile default]
-        [--scenario road_realistic] [--json FILE]
+        [--scenario road_realistic] [--fast] [--json FILE]
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from apest.config import load_config
 from apest.engine import Engine
 from apest.io.frames import Frame
 from apest.io.logformats import iter_log
+from apest.replay.bulk import replay_with
 from apest.replay.ticks import TickClock
 
 
@@ -69,6 +75,7 @@ def main() -> None:
     ap.add_argument("--profile", default="default", choices=("default", "thesis"))
     ap.add_argument("--scenario", default="road_realistic")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--fast", action="store_true", help="bulk replays with the state carried")
     ap.add_argument("--json", type=Path, help="also write the figures to this file")
     args = ap.parse_args()
     if args.hours < 1:
@@ -76,19 +83,34 @@ def main() -> None:
 
     path = sim_log(args.scenario, 60.0, args.seed)
     t0, length = hour_span(path)
-    engine = Engine(load_config(profile=args.profile))
+    config = load_config(profile=args.profile)
+    engine = Engine(config)
     dt = engine.config.estimator.dt
     clock = TickClock(dt, math.ceil(engine.config.estimator.stale_after_s / dt) + 1)
     on_frame, tick = engine.on_frame, engine.tick
-    print(f"long replay: {args.hours} x {path.name}, profile {args.profile}, one engine")
+    how = "bulk replays, state carried" if args.fast else "one engine, streaming"
+    print(f"long replay: {args.hours} x {path.name}, profile {args.profile}, {how}")
     gc.collect()
     samples = [(0, status_mb("VmRSS"))]
     print("| hour | VmRSS MB | events | wall s |")
     print("|---|---|---|---|")
     print(f"| 0 | {samples[0][1]:.1f} | 0 | 0 |")
-    events = frames = 0
+    events = frames = ticks = 0
     start = time.perf_counter()
     for hour in range(1, args.hours + 1):
+        if args.fast:
+            state = engine.estimator.state_dict()
+            engine = Engine(config)
+            engine.estimator.restore(state)
+            run = replay_with(engine, path)
+            events += len(run.result.events)
+            frames += run.result.frames
+            ticks += run.result.ticks
+            del run
+            rss = status_mb("VmRSS")
+            samples.append((hour, rss))
+            print(f"| {hour} | {rss:.1f} | {events} | {time.perf_counter() - start:.0f} |")
+            continue
         shift = (hour - 1) * length - t0
         for f in iter_log(path):
             if not isinstance(f, Frame):
@@ -103,6 +125,7 @@ def main() -> None:
         samples.append((hour, rss))
         print(f"| {hour} | {rss:.1f} | {events} | {time.perf_counter() - start:.0f} |", flush=True)
     wall = time.perf_counter() - start
+    ticks += clock.k
     late = [(h, r) for h, r in samples if h >= 2]
     mb_per_h = slope([float(h) for h, _ in late], [r for _, r in late])
     peak = status_mb("VmHWM")
@@ -112,7 +135,7 @@ def main() -> None:
         f"RSS {samples[0][1]:.1f} -> {samples[-1][1]:.1f} MB"
     )
     print(
-        f"{frames} frames, {clock.k} ticks, {events} events, observations per wheel {counts}; "
+        f"{frames} frames, {ticks} ticks, {events} events, observations per wheel {counts}; "
         f"wall {wall:.0f} s ({args.hours * 3600 / wall:.0f}x real time)"
     )
     if args.json:
@@ -121,13 +144,14 @@ def main() -> None:
                 {
                     "log": path.name,
                     "profile": args.profile,
+                    "path": "fast (bulk, state carried)" if args.fast else "streaming",
                     "hours": args.hours,
                     "rss_mb": [{"hour": h, "rss_mb": round(r, 2)} for h, r in samples],
                     "slope_mb_per_h": round(mb_per_h, 4),
                     "peak_mb": round(peak, 2),
                     "wall_s": round(wall, 1),
                     "frames": frames,
-                    "ticks": clock.k,
+                    "ticks": ticks,
                     "events": events,
                 },
                 indent=2,

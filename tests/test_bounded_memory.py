@@ -19,7 +19,7 @@ import array
 import math
 import types
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -65,8 +65,8 @@ def container_sizes(roots: dict[str, object]) -> dict[str, int]:
     Breadth first, each object once (by id), so each is named by its shortest path.
     A list's, tuple's, deque's or set's elements share the path ``[*]``, a dict's
     values are ``[key]`` for str keys and ``[*]`` otherwise; a shared path keeps the
-    largest size. Functions are entered through their closure cells, bound methods
-    through ``__self__``.
+    largest size. Functions are entered through their closure cells (``path<name>``),
+    bound methods through ``__self__``, generators through their frame's locals.
 
     >>> class A:
     ...     def __init__(self) -> None:
@@ -118,6 +118,11 @@ def container_sizes(roots: dict[str, object]) -> dict[str, int]:
         if isinstance(obj, types.MethodType):
             todo.append((path, obj.__self__))
             continue
+        if isinstance(obj, types.GeneratorType):  # a fit in progress: its frame's locals
+            frame = obj.gi_frame
+            if frame is not None:
+                todo.extend((f"{path}<{n}>", v) for n, v in frame.f_locals.items())
+            continue
         if _skipped(obj):
             continue
         attrs: dict[str, object] = {}
@@ -159,16 +164,26 @@ def test_walker_sees_a_growing_buffer_behind_attributes_slots_and_closures() -> 
                 log.append(x)
 
             self.push = push
+            self.job = self.collect()
+            next(self.job)
+
+        def collect(self) -> Generator[None, int, None]:
+            got: list[int] = []
+            while True:
+                got.append((yield))
 
     h = Holder()
     before = container_sizes({"h": h})
     for k in range(10):
         h.push(k)
         h.s.ring.append(k)
+        h.job.send(k)
     h.arr = np.zeros(5)
     g = grown(before, container_sizes({"h": h}))
-    assert set(g) == {"h.log", "h.s.ring", "h.arr"}, g  # push's cell is h.log, seen first
+    # push's cell is h.log, reached first as an attribute
+    assert set(g) == {"h.log", "h.s.ring", "h.arr", "h.job<got>"}, g
     assert g["h.log"] == (0, 10) and g["h.s.ring"] == (0, 3) and g["h.arr"] == (2, 5)
+    assert g["h.job<got>"] == (0, 10)
 
 
 # -- the drive ----------------------------------------------------------------------------
