@@ -27,9 +27,12 @@ latency p99 <= 5 ms. Prints figures; asserts nothing.
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import json
 import os
 import platform
+import pstats
 import statistics
 import sys
 import tempfile
@@ -178,13 +181,49 @@ def slope_per_hour(samples: list[tuple[float, float]]) -> float:
     return sum((t - mt) * (v - mv) for t, v in zip(ts, vs, strict=True)) / den * 3600
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=120.0, help="measured seconds (3600: soak)")
-    ap.add_argument("--sample", type=float, default=5.0, help="RSS sampling period (s)")
-    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
-    args = ap.parse_args()
+class Profiles:
+    """cProfile of the daemon's tick thread and python-can's receive thread (--profile)."""
 
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.profiles: dict[str, cProfile.Profile] = {}
+
+    def wrap(self, name: str, fn: Any) -> Any:
+        def run(*a: Any, **kw: Any) -> Any:
+            prof = cProfile.Profile()
+            with self.lock:
+                self.profiles[name] = prof
+            prof.enable()
+            try:
+                return fn(*a, **kw)
+            finally:
+                prof.disable()
+
+        return run
+
+    def patch_notifier(self) -> None:
+        rx = can.Notifier._rx_thread
+
+        def rx_thread(notifier: can.Notifier, bus: can.BusABC) -> None:
+            self.wrap("receive thread (python-can Notifier)", rx)(notifier, bus)
+
+        can.Notifier._rx_thread = rx_thread  # type: ignore[method-assign,assignment]
+
+    def print(self, top: int = 25) -> None:
+        for name, prof in self.profiles.items():
+            buf = io.StringIO()
+            st = pstats.Stats(prof, stream=buf)
+            print(f"\n## cProfile: {name}, by own time")
+            st.sort_stats("tottime").print_stats(top)
+            print(buf.getvalue())
+
+
+def host_figures(
+    duration: float, sample: float, profiles: Profiles | None = None
+) -> dict[str, Any]:
+    """The in-process run on python-can's virtual bus (see the module docstring)."""
+    if profiles is not None:
+        profiles.patch_notifier()
     drive = cycles(2.0)
     channel = f"bench-{os.getpid()}"
     tmp = Path(tempfile.mkdtemp(prefix="apest-bench-"))
@@ -202,10 +241,11 @@ def main() -> int:
         notifier=SystemdNotifier(env={}),
         log=log,
     )
-    daemon.tick_times = Durations(size=int((args.duration + WARMUP_S) * 100) + 1000)
+    daemon.tick_times = Durations(size=int((duration + WARMUP_S) * 100) + 1000)
     stop = threading.Event()
     rss: list[tuple[float, float]] = [(0.0, rss_mb())]
-    dt = threading.Thread(target=daemon.run, args=(stop,), name="apest-daemon", daemon=True)
+    target = daemon.run if profiles is None else profiles.wrap("tick thread", daemon.run)
+    dt = threading.Thread(target=target, args=(stop,), name="apest-daemon", daemon=True)
     dt.start()
     daemon.ready.wait(30)
     sender, recorder = Sender(channel, drive, stop), Recorder(channel, stop)
@@ -219,9 +259,9 @@ def main() -> int:
     w0, p0, s0, r0 = time.monotonic(), time.process_time(), sender.cpu, recorder.cpu
     d0 = thread_cpu_s(tids)
     ov0 = daemon.engine.overruns
-    end = w0 + args.duration
+    end = w0 + duration
     while (now := time.monotonic()) < end:
-        time.sleep(min(args.sample, end - now))
+        time.sleep(min(sample, end - now))
         rss.append((time.monotonic() - t_start, rss_mb()))
     w1, p1, s1, r1 = time.monotonic(), time.process_time(), sender.cpu, recorder.cpu
     d1 = thread_cpu_s(tids)
@@ -269,22 +309,95 @@ def main() -> int:
         "loadavg_1min_at_end": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(),
     }
-    print(f"apest daemon load: 4 wheels, 4 inputs at 100 Hz, {wall:.0f} s measured")
+    return figures
+
+
+TARGETS = {
+    "cpu_pct_one_core": "<= 1",
+    "cpu_pct_daemon_threads": "<= 1",
+    "cpu_pct_raw": "(emulated)",
+    "cpu_pct_scaled": "<= 1",
+    "rss_mb_max": "<= 60",
+    "rss_mb_per_hour": "~ 0",
+    "tick_ms_p99": "<= 1",
+    "overruns": "0",
+    "latency_ms_p99": "<= 5",
+}
+
+
+def print_table(title: str, figures: dict[str, Any]) -> None:
+    print(title)
     print("| figure | value | target |")
     print("|---|---|---|")
-    targets = {
-        "cpu_pct_one_core": "<= 2",
-        "cpu_pct_daemon_threads": "<= 2",
-        "rss_mb_max": "<= 80",
-        "rss_mb_per_hour": "~ 0",
-        "tick_ms_p99": "<= 2",
-        "latency_ms_p99": "<= 5",
-    }
     for k, v in figures.items():
-        print(f"| {k} | {v} | {targets.get(k, '')} |")
+        if not isinstance(v, dict | list):
+            print(f"| {k} | {v} | {TARGETS.get(k, '')} |")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=None, help="measured seconds (3600: soak)")
+    ap.add_argument("--sample", type=float, default=None, help="RSS sampling period (s)")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    ap.add_argument(
+        "--vm",
+        action="store_true",
+        help="run apest run in the QEMU VM on vcan0 with canplayer (default 600 s, "
+        "RSS every 60 s), then the in-process run on the host (--host-duration)",
+    )
+    ap.add_argument(
+        "--baseline",
+        metavar="DIR",
+        help="with --vm: first run the apest package copied into DIR (under the checkout, "
+        "e.g. `git archive HEAD apest | tar -x -C out/base`: give out/base) as the baseline",
+    )
+    ap.add_argument(
+        "--baseline-duration", type=float, default=180.0, help="with --baseline: its seconds"
+    )
+    ap.add_argument(
+        "--host-duration", type=float, default=120.0, help="with --vm: the host run's seconds"
+    )
+    ap.add_argument(
+        "--profile",
+        action="store_true",
+        help="host run under cProfile (tick and receive threads): where the time goes "
+        "(the CPU figures are then inflated by the profiler)",
+    )
+    args = ap.parse_args()
+
+    out: dict[str, Any] = {}
+    if args.vm:
+        from _vm_load import vm_figures
+
+        base = Path(args.baseline) if args.baseline else None
+        vm = vm_figures(args.duration or 600.0, args.sample or 60.0, base, args.baseline_duration)
+        print_table("the QEMU TCG guest (2 vCPUs on the 2-core host)", vm)
+        for label in ("baseline", "checkout"):
+            if label in vm:
+                print_table(
+                    f"\n{label}: apest run in the guest on vcan0, canplayer at real rate, "
+                    f"{vm[label]['duration_s']:.0f} s measured "
+                    "(cpu_pct_scaled = raw / guest_speed_factor)",
+                    vm[label],
+                )
+        out["vm"] = vm
+        host_s = args.host_duration
+    else:
+        host_s = args.duration or 120.0
+    if host_s > 0:
+        profiles = Profiles() if args.profile else None
+        host = host_figures(host_s, args.sample or 5.0, profiles)
+        print_table(
+            f"apest daemon in-process on the host, virtual bus, 4 inputs at 100 Hz, "
+            f"{host['duration_s']:.0f} s measured",
+            host,
+        )
+        out["host"] = host
+        if profiles is not None:
+            profiles.print()
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(figures, indent=1) + "\n")
+        Path(args.json).write_text(json.dumps(out if args.vm else out["host"], indent=1) + "\n")
     return 0
 
 
