@@ -75,6 +75,8 @@ class Engine:
             self.resampler = Resampler(len(names), interpolated, self.resample_delay)
             self._arrived_v = [math.nan] * len(names)
             self._arrived_t = [math.nan] * len(names)
+        #: each input message's store indices (on_frame runs per frame: 400 a second)
+        self._target_idx = {id(m): tuple(i for i, _ in m.targets) for m in self.decoder.messages}
 
     def on_frame(
         self, can_id: int, data: bytes, t: float, extended: bool = True, fd: bool = False
@@ -87,15 +89,18 @@ class Engine:
             )
         dec = self.decoder.lookup(can_id, extended)
         arrived_v, arrived_t = self._arrived_v, self._arrived_t
-        if dec is not None:
-            for i, _ in dec.targets:
-                arrived_t[i] = math.nan  # what the frame does not write stays NaN
+        if dec is None:
+            return self.decoder.decode(can_id, data, t, arrived_v, arrived_t, extended, fd)
+        idx = self._target_idx.get(id(dec))
+        if idx is None:  # a decoder built after this engine (not the case today)
+            idx = tuple(i for i, _ in dec.targets)
+        for i in idx:
+            arrived_t[i] = math.nan  # what the frame does not write stays NaN
         problem = self.decoder.decode(can_id, data, t, arrived_v, arrived_t, extended, fd)
-        if dec is not None:
-            push = self.resampler.push
-            for i, _ in dec.targets:
-                if arrived_t[i] == arrived_t[i]:
-                    push(i, t, arrived_v[i])
+        push = self.resampler.push
+        for i in idx:
+            if arrived_t[i] == arrived_t[i]:
+                push(i, t, arrived_v[i])
         return problem
 
     def tick(self, t: float) -> tuple[list[EventResult], list[Published]]:

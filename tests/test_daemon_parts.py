@@ -14,7 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from apest.config import load_config, parse_config
-from apest.daemon.bus import input_filters
+from apest.daemon.bus import BusLink, input_filters, python_can_factory
 from apest.daemon.clock import TickScheduler
 from apest.daemon.inbox import Inbox
 from apest.daemon.notify import SystemdNotifier, socket_address, watchdog_interval
@@ -241,3 +241,50 @@ def test_inbox_stamps_queues_and_bounds() -> None:
     got = box.drain()
     assert [(t, i) for t, i, _d, _e, _fd in got] == [(2.0, 2), (3.0, 3), (4.0, 4)]
     assert box.dropped == 2 and box.ignored == 1 and box.drain() == []
+
+
+def test_link_receives_in_batches_up_to_its_limit() -> None:
+    """The tick thread reads what the bus holds, at most ``limit`` frames per call, in
+    order, and the rest stays on the bus for the next tick."""
+    channel = "apest-batch-" + uuid.uuid4().hex[:8]
+    box = Inbox(lambda: 1.0)
+    link = BusLink(python_can_factory("virtual", channel), [], box)
+    sender = can.Bus(interface="virtual", channel=channel)
+    try:
+        assert link.open(0.0) is None
+        for i in range(7):
+            sender.send(can.Message(arbitration_id=0x100 + i, data=bytes([i])))
+        assert link.receive(limit=5) == 5
+        assert link.receive(limit=5) == 2
+        assert link.receive(limit=5) == 0
+        assert [i for _t, i, _d, _e, _fd in box.drain()] == [0x100 + i for i in range(7)]
+    finally:
+        sender.shutdown()
+        link.close()
+
+
+def test_a_receive_error_on_the_tick_thread_closes_and_reopens_the_bus() -> None:
+    class Failing(can.BusABC):  # type: ignore[misc]
+        def __init__(self) -> None:
+            super().__init__(channel="failing")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            pass
+
+        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+            raise can.CanOperationError("Network is down [Error Code 100]", 100)
+
+    opened: list[int] = []
+
+    def factory(_filters: list[dict[str, object]]) -> can.BusABC:
+        opened.append(1)
+        return Failing()
+
+    box = Inbox(lambda: 1.0)
+    link = BusLink(factory, [], box)
+    assert link.open(0.0) is None
+    assert link.receive() == 0  # the error is queued, not raised
+    (fault,) = link.poll(10.0)
+    assert fault.op == "receive" and "Network is down" in fault.error
+    assert not link.is_open and len(opened) == 1
+    assert link.poll(10.0 + fault.retry_in_s) == [] and link.is_open and len(opened) == 2

@@ -1,4 +1,13 @@
-"""The CAN bus link: open with kernel filters, receive via a Notifier, send, recover.
+"""The CAN bus link: open with kernel filters, receive in batches, send, recover.
+
+The tick thread itself empties the socket at the start of each tick
+(:meth:`BusLink.receive`: ``bus.recv(0)`` until nothing is waiting) instead of a
+python-can Notifier thread waking for every frame. Each frame's arrival time
+comes from the interface's receive stamp (the kernel's, for socketcan), so it
+does not matter that the frame is read up to a tick later. Measured with
+``bench/daemon_load.py`` (docs/performance.md): the Notifier's wake-up per frame
+(400 a second) and the hand-over between two threads cost more CPU than the
+receives themselves.
 
 A fault (``can.CanError`` or ``OSError`` on send or receive: interface down,
 bus-off, transmit buffer full) is reported to the caller (who logs and counts
@@ -26,6 +35,9 @@ BACKOFF_MIN_S = 0.1
 BACKOFF_MAX_S = 5.0
 #: consecutive failed sends after which the bus is reopened
 REOPEN_AFTER_SEND_FAILURES = 3
+#: at most this many frames read per tick (a flood cannot hold the tick for long; the
+#: rest waits in the socket's buffer, then the kernel drops them, counted by ``ip -s``)
+RECEIVE_PER_TICK = 512
 
 BusFactory = Callable[[list[dict[str, Any]]], can.BusABC]
 
@@ -103,14 +115,13 @@ def _describe(exc: BaseException) -> str:
 
 
 class BusLink:
-    """Owns the bus and its Notifier; every method runs on the tick thread."""
+    """Owns the bus; every method runs on the tick thread."""
 
     def __init__(self, factory: BusFactory, filters: list[dict[str, Any]], inbox: Inbox) -> None:
         self._factory = factory
         self._filters = filters
         self._inbox = inbox
         self.bus: can.BusABC | None = None
-        self._notifier: can.Notifier | None = None
         self._backoff = 0.0
         self._retry_at = 0.0  # reopen / resume sending not before this time
         self._send_failures = 0
@@ -136,19 +147,35 @@ class BusLink:
         except (can.CanError, OSError) as exc:
             return self._fault("open", exc, now)
         self.bus = bus
-        self._notifier = can.Notifier(bus, [self._inbox], timeout=0.5)
         self.opened += 1
         self._send_failures = 0
         return None
 
     def close(self) -> None:
-        if self._notifier is not None:
-            self._notifier.stop(timeout=2.0)
-            self._notifier = None
         if self.bus is not None:
             with contextlib.suppress(Exception):
                 self.bus.shutdown()
             self.bus = None
+
+    def receive(self, limit: int = RECEIVE_PER_TICK) -> int:
+        """Read what the bus holds now, at most ``limit`` frames, into the inbox; a
+        receive error is queued for :meth:`poll`. Returns the number of frames read."""
+        bus = self.bus
+        if bus is None:
+            return 0
+        recv = bus.recv
+        deliver = self._inbox.on_message_received
+        n = 0
+        try:
+            while n < limit:
+                msg = recv(0)
+                if msg is None:
+                    break
+                deliver(msg)
+                n += 1
+        except (can.CanError, OSError) as exc:
+            self._inbox.queue_error(exc)
+        return n
 
     def poll(self, now: float) -> list[BusFault]:
         """Act on receive errors and reopen a closed bus when its backoff has passed."""

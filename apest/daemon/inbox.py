@@ -1,10 +1,11 @@
 """Received frames, stamped on arrival and queued for the tick thread.
 
-python-can's Notifier calls :meth:`Inbox.on_message_received` on its own thread;
-that only appends ``(arrival time, id, data, extended, fd)`` to a deque (appends and
+The bus link (:meth:`apest.daemon.bus.BusLink.receive`, or any python-can
+listener, e.g. a Notifier's thread) calls :meth:`Inbox.on_message_received`; that
+only appends ``(arrival time, id, data, extended, fd)`` to a deque (appends and
 pops are atomic in CPython). The arrival time is the daemon's clock now, minus
 the age of the interface's own receive stamp (the kernel's for socketcan), so
-this thread waking late does not jitter the samples. The tick thread drains it
+reading the frame late does not jitter the samples. The tick thread drains it
 (:meth:`Inbox.drain`) at the start of each tick, so decoding and the core run
 on one thread, in arrival order, exactly as in replay. Receive errors are queued
 too; the bus link acts on them.
@@ -101,9 +102,14 @@ class Inbox(can.Listener):
         self.received += 1
 
     def on_error(self, exc: Exception) -> None:
-        """A receive error: queue it and slow the failing reader down (it retries)."""
+        """A receive error on a listener's thread: queue it and slow the failing reader
+        down (it retries)."""
         self._errors.append(exc)
         time.sleep(0.05)
+
+    def queue_error(self, exc: Exception) -> None:
+        """A receive error on the tick thread: queue it for the bus link, no delay."""
+        self._errors.append(exc)
 
     def drain(self) -> list[Received]:
         """Everything received so far, oldest first."""

@@ -361,6 +361,7 @@ class Daemon:
         out: dict[int, bytes] = {}
         own = self._own_ids
         anchor_fd = self._anchor_fd
+        self.link.receive()  # what the socket holds now (see apest.daemon.bus)
         for ta, can_id, data, extended, fd in self.inbox.drain():
             if extended and can_id in own:  # another sender on our output ids
                 self._foreign(can_id, ta)
