@@ -128,10 +128,16 @@ def main() -> None:
     ticks += clock.k
     late = [(h, r) for h, r in samples if h >= 2]
     mb_per_h = slope([float(h) for h, _ in late], [r for _, r in late])
+    # the engine's encoded-frame cache fills to its cap (4096 frames, ~0.3k new a
+    # simulated hour, ~2 MB) over the first half of a day: the second half's slope is
+    # the one a longer drive keeps
+    half = [(h, r) for h, r in samples if h >= args.hours // 2]
+    half_mb_per_h = slope([float(h) for h, _ in half], [r for _, r in half])
     peak = status_mb("VmHWM")
     counts = [w.filter.count for w in engine.estimator.wheels]
     print(
-        f"slope from hour 2: {mb_per_h:+.3f} MB/h; peak (VmHWM) {peak:.1f} MB; "
+        f"slope from hour 2: {mb_per_h:+.3f} MB/h, from hour {args.hours // 2}: "
+        f"{half_mb_per_h:+.3f} MB/h; peak (VmHWM) {peak:.1f} MB; "
         f"RSS {samples[0][1]:.1f} -> {samples[-1][1]:.1f} MB"
     )
     print(
@@ -148,6 +154,7 @@ def main() -> None:
                     "hours": args.hours,
                     "rss_mb": [{"hour": h, "rss_mb": round(r, 2)} for h, r in samples],
                     "slope_mb_per_h": round(mb_per_h, 4),
+                    "second_half_slope_mb_per_h": round(half_mb_per_h, 4),
                     "peak_mb": round(peak, 2),
                     "wall_s": round(wall, 1),
                     "frames": frames,
