@@ -48,9 +48,10 @@ CAPS: dict[str, int] = {
     "inbox._errors": 16,
 }
 
-#: objects the walker does not enter, by type: immutable configuration (frozen
-#: dataclasses read once), and third-party objects that are built once from the DBC
-#: (cantools messages and signals) or are python-can's / structlog's own
+#: objects the walker does not enter, by the module of their type: third-party objects
+#: built once at start-up (cantools' messages and signals, from the DBC), python-can's
+#: and structlog's own, random generators and locks; their containers do not change
+#: as frames come in (the config, apest's own, is walked like everything else)
 SKIP_MODULES = ("cantools", "can", "structlog", "numpy.random", "threading", "_thread")
 
 
