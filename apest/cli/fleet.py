@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import Any
 
+from apest.cli.options import add_config, add_profile
 from apest.cli.usage import UsageError
 from apest.fleet.discover import LOG_SUFFIXES
 from apest.fleet.table import (
@@ -37,8 +38,8 @@ def register(sub: Any) -> None:
         help="the table to write: CSV, or Parquet if the name ends in .parquet",
     )
     p.add_argument("--jobs", "-j", type=int, default=1, help="parallel vehicles (processes)")
-    p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
-    p.add_argument("--profile", choices=["default", "thesis"], help="override estimator.profile")
+    add_config(p)
+    add_profile(p)
     p.add_argument(
         "--mapping", metavar="vehicles.csv", help="path,vehicle rows (path: file or dir)"
     )

@@ -17,6 +17,7 @@ import sys
 from dataclasses import dataclass, field
 from typing import Any
 
+from apest.cli.options import add_config, add_log_format
 from apest.cli.usage import UsageError
 
 #: below this a wheel speed is too slow for the method (docs/vehicles.md)
@@ -26,8 +27,6 @@ SHOW_OTHER = 6
 
 
 def register(sub: Any) -> None:
-    from apest.io.logformats import FORMATS
-
     p = sub.add_parser(
         "inspect",
         help="show what a log holds for each configured input (new vehicles)",
@@ -38,15 +37,8 @@ def register(sub: Any) -> None:
         ),
     )
     p.add_argument("log", metavar="LOG", help="the log file (candump -l and other formats)")
-    p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
-    p.add_argument(
-        "--format",
-        dest="log_format",
-        default="auto",
-        choices=["auto", *FORMATS],
-        metavar="FORMAT",
-        help="log format: auto (detect from the content; default), " + ", ".join(FORMATS),
-    )
+    add_config(p)
+    add_log_format(p)
     p.set_defaults(func=run)
 
 

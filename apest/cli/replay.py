@@ -8,12 +8,11 @@ import os
 import sys
 from typing import Any
 
+from apest.cli.options import add_config, add_log_format, add_profile
 from apest.cli.usage import UsageError
 
 
 def register(sub: Any) -> None:
-    from apest.io.logformats import FORMATS
-
     p = sub.add_parser(
         "replay",
         help="replay a recorded CAN log and report each wheel's estimate",
@@ -25,20 +24,13 @@ def register(sub: Any) -> None:
         epilog="Inspect published frames: python -m cantools decode dbc/apest.dbc < FRAMES",
     )
     p.add_argument("log", metavar="LOG", help="the log file (candump -l: '(t) can0 18FF100B#...')")
-    p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
-    p.add_argument("--profile", choices=["default", "thesis"], help="override estimator.profile")
+    add_config(p)
+    add_profile(p)
     p.add_argument("--json", metavar="REPORT", help="write the report (docs/interface.md) here")
     p.add_argument(
         "--out-log", metavar="FRAMES", help="write the published frames as a candump -l log"
     )
-    p.add_argument(
-        "--format",
-        dest="log_format",
-        default="auto",
-        choices=["auto", *FORMATS],
-        metavar="FORMAT",
-        help="log format: auto (detect from the content; default), " + ", ".join(FORMATS),
-    )
+    add_log_format(p)
     p.add_argument("--strict", action="store_true", help="stop at the first bad line (exit 1)")
     p.add_argument(
         "--no-fast",

@@ -10,6 +10,7 @@ import time
 from types import FrameType
 from typing import Any
 
+from apest.cli.options import add_config
 from apest.cli.usage import UsageError
 
 
@@ -29,7 +30,7 @@ def register(sub: Any) -> None:
         "--interface", default="socketcan", help="python-can interface (default: socketcan)"
     )
     p.add_argument("--channel", default="can0", help="CAN channel, e.g. can0 (default: can0)")
-    p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
+    add_config(p)
     p.add_argument(
         "--state-dir",
         metavar="DIR",

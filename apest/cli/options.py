@@ -1,0 +1,37 @@
+"""The options several commands share, defined once so that they read the same
+in every command's ``--help``.
+
+>>> import argparse
+>>> p = argparse.ArgumentParser(prog="x")
+>>> add_config(p); add_profile(p)
+>>> p.parse_args(["--config", "truck.toml", "--profile", "thesis"]).profile
+'thesis'
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_config(p: argparse.ArgumentParser) -> None:
+    """``--config FILE``: the TOML configuration (docs/configuration.md)."""
+    p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
+
+
+def add_profile(p: argparse.ArgumentParser) -> None:
+    """``--profile``: overrides the configuration's ``estimator.profile``."""
+    p.add_argument("--profile", choices=["default", "thesis"], help="override estimator.profile")
+
+
+def add_log_format(p: argparse.ArgumentParser) -> None:
+    """``--format FORMAT`` (stored as ``log_format``): a log's format, or auto."""
+    from apest.io.logformats import FORMATS
+
+    p.add_argument(
+        "--format",
+        dest="log_format",
+        default="auto",
+        choices=["auto", *FORMATS],
+        metavar="FORMAT",
+        help="log format: auto (detect from the content; default), " + ", ".join(FORMATS),
+    )
