@@ -54,7 +54,7 @@ from apest.io.frames import Frame, format_line
 from apest.io.logformats import BadLine, detect_format, iter_log
 from apest.io.logformats.textio import decompressed_size
 from apest.replay.progress import Progress
-from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, build_report
+from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, finish_result
 from apest.replay.streaming import log_file, replay_log, replay_with_engine
 from apest.replay.ticks import MAX_GAP_S, TickClock, tick_runner
 
@@ -502,10 +502,7 @@ def replay_with(
         bar.close()
         if out is not None:
             out.close()
-    result.ticks = sched.k
-    result.elapsed_s = time.perf_counter() - t0
-    result.report = build_report(path, config, engine, result)
-    result.report["inputs"] = engine.decoder.role_report()
+    finish_result(result, path, config, engine, sched.k, t0)
     span = (lo, hi) if result.frames else None
     return FastRun(result, engine, span, spent)
 

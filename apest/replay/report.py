@@ -7,6 +7,7 @@ additions: the run's counters, bad lines and what the decoder never saw.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,17 @@ class ReplayResult:
     elapsed_s: float = 0.0
     events: list[EventResult] = field(default_factory=list)
     trace: dict[str, Any] | None = None
+
+
+def finish_result(
+    result: ReplayResult, path: Path, config: Config, engine: Engine, ticks: int, t0: float
+) -> None:
+    """Close a replay's result, the same for both replays: its ticks, the seconds since
+    ``t0`` (``time.perf_counter``), the report and its inputs table."""
+    result.ticks = ticks
+    result.elapsed_s = time.perf_counter() - t0
+    result.report = build_report(path, config, engine, result)
+    result.report["inputs"] = engine.decoder.role_report()
 
 
 def build_report(

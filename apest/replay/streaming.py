@@ -20,7 +20,7 @@ from apest.core.event import EventResult
 from apest.engine import Engine
 from apest.io.logformats import BadLine, iter_log
 from apest.replay.progress import Progress
-from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, build_report
+from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, finish_result
 from apest.replay.ticks import TickClock, tick_runner
 
 
@@ -166,10 +166,7 @@ def replay_with_engine(
         bar.close()
         if out is not None:
             out.close()
-    result.ticks = clock.k
-    result.elapsed_s = time.perf_counter() - t0
-    result.report = build_report(path, config, engine, result)
-    result.report["inputs"] = engine.decoder.role_report()
+    finish_result(result, path, config, engine, clock.k, t0)
     if tracer is not None:
         result.trace = tracer.arrays()
     return result, ((lo, hi) if result.frames else None)
