@@ -37,6 +37,8 @@ ticks as arrays, bit for bit the same (tests/test_resample.py).
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -48,14 +50,16 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 
-@dataclass
+@dataclass(slots=True)
 class _Input:
-    """One input's latest eligible sample and the samples arrived after it."""
+    """One input's latest eligible sample and the samples arrived after it
+    (``ordered``: their stamps never fall, as on a bus that does not reorder)."""
 
     held_t: float = -math.inf
     held_v: float = math.nan
     pending_t: list[float] = field(default_factory=list)
     pending_v: list[float] = field(default_factory=list)
+    ordered: bool = True
 
 
 class Resampler:
@@ -71,19 +75,32 @@ class Resampler:
     def push(self, i: int, t: float, v: float) -> None:
         """A sample of input ``i``, stamped ``t``, arrived."""
         s = self.inputs[i]
-        s.pending_t.append(t)
+        pt = s.pending_t
+        if pt and not t >= pt[-1]:
+            s.ordered = False
+        pt.append(t)
         s.pending_v.append(v)
 
     def fill(self, tau: float, values: list[float], times: list[float]) -> None:
         """Write every input as of ``tau`` (the tick's time minus the delay)."""
         for i, s in enumerate(self.inputs):
             pt = s.pending_t
-            j = len(pt) - 1
-            while j >= 0 and not pt[j] <= tau:
-                j -= 1
+            if not pt:
+                values[i] = s.held_v
+                times[i] = s.held_t
+                continue
+            if s.ordered:  # the eligible samples are a prefix: one C-level search
+                # (a scan back from the newest took half the streaming tick's time)
+                j = bisect.bisect_right(pt, tau) - 1
+            else:  # the latest-arrived sample stamped by then
+                j = len(pt) - 1
+                while j >= 0 and not pt[j] <= tau:
+                    j -= 1
             if j >= 0:
                 s.held_t, s.held_v = pt[j], s.pending_v[j]
                 del pt[: j + 1], s.pending_v[: j + 1]
+                if not pt:
+                    s.ordered = True
             v0, t0 = s.held_v, s.held_t
             if self.interpolated[i] and pt and t0 > -math.inf:
                 t1, v1 = pt[0], s.pending_v[0]
@@ -103,6 +120,7 @@ class Resampler:
     ) -> None:
         s = self.inputs[i]
         s.held_t, s.held_v, s.pending_t, s.pending_v = held_t, held_v, pending_t, pending_v
+        s.ordered = all(b >= a for a, b in itertools.pairwise(pending_t))
 
 
 @dataclass
