@@ -183,16 +183,23 @@ RAW_SPLIT = (
 )
 
 
-def _run(cmd: list[str]) -> float:
-    """Seconds the whole process ``cmd`` took (it must succeed)."""
+def _run(cmd: list[str]) -> tuple[float, float]:
+    """Wall and CPU (user + system) seconds the whole process ``cmd`` took (it must
+    succeed). The CPU figure is the kernel's accounting of the finished child: it
+    moves less than the wall time when other jobs share the machine."""
+    import resource
     import subprocess
 
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
 
 
-def whole_process(minutes: float, repeat: int, cache: Path) -> None:
+def whole_process(minutes: float, repeat: int, cache: Path, profiles: list[str]) -> None:
     """The ``--whole-process`` tables (see the module doc)."""
     import statistics
     import sys
@@ -209,32 +216,38 @@ def whole_process(minutes: float, repeat: int, cache: Path) -> None:
     ]
     apest = str(Path(sys.executable).parent / "apest")
     plain = [sys.executable, str(Path(__file__).parent / "_plain_loop.py")]
-    print(f"\n## Whole processes, {minutes:g}-minute all_wheels_flat drive, median of {repeat}\n")
     print(
-        "| layout | frames | plain loop s | apest replay s | raw read+split s | apest vs plain "
-        "| apest vs raw |"
+        f"\n## Whole processes, {minutes:g}-minute all_wheels_flat drive, median of {repeat} "
+        "(wall s, and CPU s in brackets)\n"
     )
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| layout | profile | frames | plain loop s | apest replay s | raw read+split s "
+        "| apest vs plain | apest vs raw |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for name, log, cfg, dbcs in layouts:
         with open(log, "rb") as fh:
             frames = sum(1 for _ in fh)
-        replay = [apest, "replay", str(log), "-q", "--json", str(cache / "whole.json")]
-        if cfg is not None:
-            replay += ["--config", str(cfg)]
-        cmds = {
-            "plain": [*plain, str(log), *dbcs],
-            "apest": replay,
-            "raw": [sys.executable, "-c", RAW_SPLIT, str(log)],
-        }
-        times: dict[str, list[float]] = {k: [] for k in cmds}
-        for _ in range(repeat):
+        cmds = {"plain": [*plain, str(log), *dbcs]}
+        for prof in profiles:
+            replay = [apest, "replay", str(log), "-q", "--json", str(cache / "whole.json")]
+            if cfg is not None:
+                replay += ["--config", str(cfg)]
+            cmds[prof] = [*replay, "--profile", prof]
+        cmds["raw"] = [sys.executable, "-c", RAW_SPLIT, str(log)]
+        runs: dict[str, list[tuple[float, float]]] = {k: [] for k in cmds}
+        for _ in range(repeat):  # interleaved: one run of each in turn
             for k, cmd in cmds.items():
-                times[k].append(_run(cmd))
-        med = {k: statistics.median(v) for k, v in times.items()}
-        print(
-            f"| {name} | {frames:,} | {med['plain']:.2f} | {med['apest']:.2f} | {med['raw']:.2f} "
-            f"| {med['plain'] / med['apest']:.1f}x | {med['apest'] / med['raw']:.1f}x |"
-        )
+                runs[k].append(_run(cmd))
+        wall = {k: statistics.median(w for w, _ in v) for k, v in runs.items()}
+        cpu = {k: statistics.median(c for _, c in v) for k, v in runs.items()}
+        for prof in profiles:
+            print(
+                f"| {name} | {prof} | {frames:,} | {wall['plain']:.2f} ({cpu['plain']:.2f}) "
+                f"| {wall[prof]:.2f} ({cpu[prof]:.2f}) | {wall['raw']:.2f} ({cpu['raw']:.2f}) "
+                f"| {wall['plain'] / wall[prof]:.1f}x ({cpu['plain'] / cpu[prof]:.1f}x) "
+                f"| {wall[prof] / wall['raw']:.1f}x ({cpu[prof] / cpu['raw']:.1f}x) |"
+            )
 
 
 def main() -> None:
@@ -259,10 +272,10 @@ def main() -> None:
         help="simulator scenarios, 'stress' (all four wheels every 9 s) or candump -l files",
     )
     args = ap.parse_args()
-    if args.whole_process:
-        whole_process(args.minutes, max(3, args.repeat), args.cache)
-        return
     profiles = args.profiles.split(",")
+    if args.whole_process:
+        whole_process(args.minutes, max(3, args.repeat), args.cache, profiles)
+        return
     names = args.logs.split(",")
     paths = [resolve_log(name, args.minutes, args.cache) for name in names]  # made before timing
     results = [
