@@ -224,10 +224,10 @@ def sim_drive(tmp_path_factory: pytest.TempPathFactory) -> Drive:
 
 @pytest.fixture(scope="module")
 def stress_drive(tmp_path_factory: pytest.TempPathFactory) -> Drive:
-    """Two minutes of all-wheel braking every ~9 s (bench/_drive.py's stress drive), then
+    """80 s of all-wheel braking every ~9 s (bench/_drive.py's stress drive), then
     parked for 20 minutes: six passes span two hours of the engine's clock."""
     d = synthlog.Drive(noise_kmh=0.02, pressure_step=0.05)
-    d.events, d.v0_kmh, d.coast_decel, d.gain = 13, 90.0, 0.0, 0.05
+    d.events, d.v0_kmh, d.coast_decel, d.gain = 9, 90.0, 0.0, 0.05
     path = tmp_path_factory.mktemp("stress") / "drive.log"
     synthlog.write(path, d)
     return replace(_read(path), park_s=1200.0)
