@@ -29,6 +29,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))  # _foreign, in the worker processes too
 
 from apest.sim.score import TOLERANCE_BAR, RunScore, score_run  # noqa: E402
 
@@ -80,6 +81,11 @@ COMPONENTS: dict[str, str] = {
         "initial_spread_bar = 0.15\n"
     ),
 }
+#: issue 18: the same drive re-encoded onto a foreign bus (bench/_foreign.py's coach:
+#: 11-bit ids, Motorola 50 Hz speeds, multiplexed kPa pressures, value-table flags,
+#: unrelated traffic), replayed with the default profile and scored like the drive
+FOREIGN = "default, coach bus"
+FOREIGN_SCENARIOS = ("all_wheels_flat", "realistic_chain")
 COMPONENT_SCENARIOS = (
     "single_wheel",
     "all_wheels_flat",
@@ -132,7 +138,13 @@ def run_one(task: Task) -> dict[str, Any]:
         for name in variants:
             t0 = time.perf_counter()
             try:
-                result = replay(log, variant_config(name), progress=False)
+                if name == FOREIGN:
+                    from _foreign import coach
+
+                    flog, fcfg = coach(log, Path(tmp), resample="auto")
+                    result = replay(flog, fcfg, progress=False)
+                else:
+                    result = replay(log, variant_config(name), progress=False)
             except Exception as exc:  # a crash is a figure of the benchmark, not its end
                 out["raised"][name] = _raised(exc)
                 continue
@@ -166,7 +178,8 @@ def scenario_table(scenario: str, runs: list[dict[str, Any]]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rej_lines = []
-    for profile in PROFILES:
+    shown = [*PROFILES, *([FOREIGN] if any(FOREIGN in r["scores"] for r in runs) else [])]
+    for profile in shown:
         scores: list[RunScore] = [r["scores"][profile] for r in runs if profile in r["scores"]]
         for w in WHEELS:
             ws = [s.wheels[w] for s in scores]
@@ -300,7 +313,10 @@ error of the estimate in force over the run's last third against the truth at ea
 time (a drifting brake's truth moves; `score.py`'s `in_force_error`). A replay that
 raised is named under its table and left out of the columns. The truth of the
 realistic-chain scenarios is in the pressure sensor's scale and, for a drifting
-brake, the value at the end of the run (docs/simulator.md).
+brake, the value at the end of the run (docs/simulator.md). The rows *default, coach
+bus* are the same drive re-encoded onto a foreign bus (two DBCs, 11-bit ids, Motorola
+wheel speeds at 50 Hz, multiplexed kPa pressures, value-table flags, unrelated
+traffic: tests/foreign_layout.py) and replayed with the default profile.
 """
 
 
@@ -378,6 +394,11 @@ def main(argv: list[str] | None = None) -> int:
         help="trucks no test has seen (apest simulate --holdout): other streams, wider ranges",
     )
     ap.add_argument(
+        "--no-foreign",
+        action="store_true",
+        help=f"leave out the foreign-bus replay of {', '.join(FOREIGN_SCENARIOS)}",
+    )
+    ap.add_argument(
         "--replay",
         choices=("fast", "stream"),
         default="fast",
@@ -388,7 +409,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def variants(scenario: str, seed: int) -> tuple[str, ...]:
         extra = scenario in COMPONENT_SCENARIOS and seed <= args.component_seeds
-        return PROFILES + (tuple(COMPONENTS) if extra else ())
+        foreign = (FOREIGN,) if scenario in FOREIGN_SCENARIOS and not args.no_foreign else ()
+        return PROFILES + foreign + (tuple(COMPONENTS) if extra else ())
 
     tasks: list[Task] = [
         (s, seed, args.duration, variants(s, seed), args.holdout, args.replay)
