@@ -8,8 +8,9 @@ recorder thread watches the bus. Figures:
 - CPU, in % of one core, two ways: ``cpu_pct_one_core`` is this process's CPU
   time over wall time minus the CPU time of the sender and recorder threads (each
   reads its own ``time.thread_time()``); ``cpu_pct_daemon_threads`` adds up the
-  daemon's own threads (tick loop, python-can's Notifier, state saver) from
-  /proc/self/task. They agree when the machine is idle.
+  daemon's own threads (the tick loop, which also receives, and the state saver;
+  a python-can Notifier thread too, for older revisions) from /proc/self/task.
+  They agree when the machine is idle.
 - RSS: sampled from /proc/self/status every ``--sample`` s; start, end, max and
   the least-squares slope per hour after the warm-up. (The sender and recorder
   share the process, so this is an upper bound.)
@@ -19,9 +20,14 @@ recorder thread watches the bus. Figures:
   bus's send stamps.
 
     .venv/bin/python bench/daemon_load.py [--duration 120] [--json out/daemon_load.json]
+    .venv/bin/python bench/daemon_load.py --profile --duration 60   # where the time goes
+    .venv/bin/python bench/daemon_load.py --vm [--duration 600] [--baseline DIR]
 
-Targets (issue 4): CPU <= 2 % of one core, RSS <= 80 MB and flat, tick p99 <= 2 ms,
-latency p99 <= 5 ms. Prints figures; asserts nothing.
+``--vm`` runs ``apest run`` in the QEMU guest on a real vcan instead (bench/_vm_load.py),
+then this in-process run on the host for ``--host-duration``.
+
+Targets (issue 19): CPU <= 1 % of one core over 10 min, RSS <= 60 MB and flat, tick
+p99 <= 1 ms, latency p99 <= 5 ms, no overrun. Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -81,7 +87,7 @@ def thread_cpu_s(native_ids: list[int]) -> float:
 
 
 def daemon_threads(daemon_thread: threading.Thread) -> list[int]:
-    """The daemon's threads: its tick loop, python-can's Notifier and the state saver."""
+    """The daemon's threads: its tick loop, the state saver (and a Notifier, if any)."""
     ids = [daemon_thread.native_id or 0]
     for t in threading.enumerate():
         if t.name.startswith(("Notifier", "apest-state-saver")) and t.native_id:
@@ -355,6 +361,13 @@ def main() -> int:
         "--baseline-duration", type=float, default=180.0, help="with --baseline: its seconds"
     )
     ap.add_argument(
+        "--guest-profile",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="with --vm: then run the checkout's apest under cProfile in the guest for S s",
+    )
+    ap.add_argument(
         "--host-duration", type=float, default=120.0, help="with --vm: the host run's seconds"
     )
     ap.add_argument(
@@ -367,12 +380,18 @@ def main() -> int:
 
     out: dict[str, Any] = {}
     if args.vm:
-        from _vm_load import vm_figures
+        from _vm_load import print_profile, vm_figures
 
         base = Path(args.baseline) if args.baseline else None
-        vm = vm_figures(args.duration or 600.0, args.sample or 60.0, base, args.baseline_duration)
+        vm = vm_figures(
+            args.duration or 600.0,
+            args.sample or 60.0,
+            base,
+            args.baseline_duration,
+            args.guest_profile,
+        )
         print_table("the QEMU TCG guest (2 vCPUs on the 2-core host)", vm)
-        for label in ("baseline", "checkout"):
+        for label in ("baseline", "checkout", "checkout-profile"):
             if label in vm:
                 print_table(
                     f"\n{label}: apest run in the guest on vcan0, canplayer at real rate, "
@@ -381,6 +400,7 @@ def main() -> int:
                     vm[label],
                 )
         out["vm"] = vm
+        print_profile(Path(vm["outdir"]))
         host_s = args.host_duration
     else:
         host_s = args.duration or 120.0

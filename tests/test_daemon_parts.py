@@ -288,3 +288,68 @@ def test_a_receive_error_on_the_tick_thread_closes_and_reopens_the_bus() -> None
     assert fault.op == "receive" and "Network is down" in fault.error
     assert not link.is_open and len(opened) == 1
     assert link.poll(10.0 + fault.retry_in_s) == [] and link.is_open and len(opened) == 2
+
+
+_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+@given(
+    st.lists(
+        st.tuples(
+            st.booleans(),  # extended
+            st.integers(0, 0x1FFFFFFF),
+            st.sampled_from(["data", "fd", "remote", "error"]),
+            st.binary(max_size=64),
+        ),
+        max_size=12,
+    )
+)
+def test_socketcan_read_without_python_can_gives_what_python_can_gives(
+    frames: list[tuple[bool, int, str, bytes]],
+) -> None:
+    """BusLink's own socketcan read (bus.raw_socket) against python-can's frame format:
+    each frame as python-can builds it for the kernel comes out with the id, data, flags
+    and counters python-can's Message says; a closed socket is a queued receive fault."""
+    from can.interfaces.socketcan.socketcan import build_can_frame
+
+    from apest.daemon import bus as busmod
+
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    box = Inbox(lambda: 7.0)
+    link = BusLink(lambda _f: can.Bus(interface="virtual", channel=uuid.uuid4().hex), [], box)
+    link.open(0.0)
+    link._raw = b  # as raw_socket gives it for a socketcan bus
+    want = []
+    try:
+        for extended, ident, kind, payload in frames:
+            ident &= 0x1FFFFFFF if extended else 0x7FF
+            fd = kind == "fd"
+            size = max(n for n in _FD_LENGTHS if n <= len(payload)) if fd else len(payload[:8])
+            msg = can.Message(
+                arbitration_id=ident,
+                is_extended_id=extended,
+                is_fd=fd,
+                is_remote_frame=kind == "remote",
+                is_error_frame=kind == "error",
+                data=payload[:size] if kind in ("data", "fd") else b"",
+                check=False,
+            )
+            a.send(build_can_frame(msg))
+            if kind in ("data", "fd"):
+                want.append((ident, bytes(msg.data), extended, fd))
+        assert link.receive() == len(frames)
+        got = [(i, d, e, fd) for t, i, d, e, fd in box.drain() if t == 7.0]
+        assert got == want
+        assert box.remote_frames == sum(k == "remote" for _e, _i, k, _p in frames)
+        assert box.error_frames == sum(k == "error" for _e, _i, k, _p in frames)
+        b.close()
+        assert link.receive() == 0
+        (fault,) = link.poll(1.0)
+        assert fault.op == "receive" and fault.error.startswith(
+            "CanOperationError: Error receiving"
+        )
+    finally:
+        a.close()
+        b.close()
+        link.close()
+    assert busmod.raw_socket(can.Bus(interface="virtual", channel="x")) is None

@@ -1,13 +1,12 @@
 """The CAN bus link: open with kernel filters, receive in batches, send, recover.
 
 The tick thread itself empties the socket at the start of each tick
-(:meth:`BusLink.receive`: ``bus.recv(0)`` until nothing is waiting) instead of a
-python-can Notifier thread waking for every frame. Each frame's arrival time
+(:meth:`BusLink.receive`: ``bus.recv(0)`` until nothing is waiting; for socketcan
+the kernel socket read directly, see :func:`raw_socket`) instead of a python-can
+Notifier thread waking for every frame (400 a second). Each frame's arrival time
 comes from the interface's receive stamp (the kernel's, for socketcan), so it
-does not matter that the frame is read up to a tick later. Measured with
-``bench/daemon_load.py`` (docs/performance.md): the Notifier's wake-up per frame
-(400 a second) and the hand-over between two threads cost more CPU than the
-receives themselves.
+does not matter that the frame is read up to a tick later. Figures:
+``bench/daemon_load.py`` and docs/performance.md.
 
 A fault (``can.CanError`` or ``OSError`` on send or receive: interface down,
 bus-off, transmit buffer full) is reported to the caller (who logs and counts
@@ -21,11 +20,14 @@ stale in the core by themselves.
 from __future__ import annotations
 
 import contextlib
+import socket
+import struct
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import can
+from can.util import CAN_FD_DLC
 
 from apest.daemon.inbox import Inbox
 from apest.io.codec import j1939_pgn
@@ -40,6 +42,32 @@ REOPEN_AFTER_SEND_FAILURES = 3
 RECEIVE_PER_TICK = 512
 
 BusFactory = Callable[[list[dict[str, Any]]], can.BusABC]
+
+# struct can_frame / canfd_frame (linux/can.h): id with flags, payload length, data at 8
+_CAN_HEADER = struct.Struct("=IB")
+_TIMESPEC = struct.Struct("@ll")  # SO_TIMESTAMPNS, which python-can turns on
+_CANFD_MTU = 72
+_CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
+try:
+    _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+except AttributeError:  # pragma: no cover - not Linux
+    _ANCILLARY = 0
+
+
+def raw_socket(bus: can.BusABC) -> socket.socket | None:
+    """The kernel socket of a python-can socketcan bus whose filters the kernel applies
+    (so every frame it holds is one python-can would return), else None.
+
+    :meth:`BusLink.receive` reads that socket itself: in the QEMU guest on vcan0,
+    python-can's ``recv(0)`` took 213 us a frame (select, recvmsg, a ``can.Message``)
+    and ``recvmsg(..., MSG_DONTWAIT)`` with ``struct`` 41 us, 5.2 times less
+    (bench/_vm_recv.py, docs/performance.md); at 400 frames a second that is the
+    largest single cost of the daemon outside the estimator.
+    """
+    if type(bus).__name__ != "SocketcanBus" or not getattr(bus, "_is_filtered", False):
+        return None
+    sock = getattr(bus, "socket", None)
+    return sock if isinstance(sock, socket.socket) else None
 
 
 def input_filters(
@@ -122,6 +150,7 @@ class BusLink:
         self._filters = filters
         self._inbox = inbox
         self.bus: can.BusABC | None = None
+        self._raw: socket.socket | None = None  # see raw_socket
         self._backoff = 0.0
         self._retry_at = 0.0  # reopen / resume sending not before this time
         self._send_failures = 0
@@ -147,11 +176,13 @@ class BusLink:
         except (can.CanError, OSError) as exc:
             return self._fault("open", exc, now)
         self.bus = bus
+        self._raw = raw_socket(bus)
         self.opened += 1
         self._send_failures = 0
         return None
 
     def close(self) -> None:
+        self._raw = None
         if self.bus is not None:
             with contextlib.suppress(Exception):
                 self.bus.shutdown()
@@ -163,6 +194,8 @@ class BusLink:
         bus = self.bus
         if bus is None:
             return 0
+        if self._raw is not None:
+            return self._receive_raw(self._raw, limit)
         recv = bus.recv
         deliver = self._inbox.on_message_received
         n = 0
@@ -175,6 +208,43 @@ class BusLink:
                 n += 1
         except (can.CanError, OSError) as exc:
             self._inbox.queue_error(exc)
+        return n
+
+    def _receive_raw(self, sock: socket.socket, limit: int) -> int:
+        """:meth:`receive` from a socketcan socket without python-can (see raw_socket):
+        the same frames, stamps, flags and errors as its ``recv`` gives."""
+        put = self._inbox.put
+        recvmsg = sock.recvmsg
+        unpack = _CAN_HEADER.unpack_from
+        n = 0
+        try:
+            while n < limit:
+                try:
+                    cf, anc, _flags, _addr = recvmsg(_CANFD_MTU, _ANCILLARY, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    break
+                can_id, length = unpack(cf)
+                fd = len(cf) == _CANFD_MTU
+                if fd and length not in CAN_FD_DLC:
+                    length = min(i for i in CAN_FD_DLC if i >= length)
+                stamp = 0.0
+                if anc:
+                    sec, nsec = _TIMESPEC.unpack_from(anc[0][2])
+                    stamp = sec + nsec * 1e-9
+                extended = bool(can_id & _CAN_EFF_FLAG)
+                put(
+                    stamp,
+                    can_id & (0x1FFFFFFF if extended else 0x7FF),
+                    cf[8 : 8 + length],
+                    extended,
+                    fd,
+                    bool(can_id & _CAN_ERR_FLAG),
+                    bool(can_id & _CAN_RTR_FLAG),
+                )
+                n += 1
+        except OSError as exc:  # as python-can words it (the interface went down, ...)
+            err = can.CanOperationError(f"Error receiving: {exc.strerror}", exc.errno)
+            self._inbox.queue_error(err)
         return n
 
     def poll(self, now: float) -> list[BusFault]:

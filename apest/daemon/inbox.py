@@ -86,19 +86,44 @@ class Inbox(can.Listener):
         if msg.is_remote_frame:
             self.remote_frames += 1
             return
-        if msg.is_fd:
+        self.put(msg.timestamp, msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_fd)
+
+    def put(
+        self,
+        stamp: float,
+        can_id: int,
+        data: bytes,
+        extended: bool,
+        fd: bool,
+        error: bool = False,
+        remote: bool = False,
+    ) -> None:
+        """One received frame, without a ``can.Message`` (the bus link's socketcan read):
+        ``stamp`` is the interface's receive stamp (0: none).
+
+        >>> box = Inbox(lambda: 5.0, wall=lambda: 100.0)
+        >>> box.put(99.99, 0x18FF100B, bytes(8), True, False)
+        >>> box.put(0.0, 0x1, b"", False, False, remote=True)
+        >>> [(round(t, 3), hex(i)) for t, i, _d, _e, _fd in box.drain()], box.remote_frames
+        ([(4.99, '0x18ff100b')], 1)
+        """
+        if error:
+            self.error_frames += 1
+            return
+        if remote:
+            self.remote_frames += 1
+            return
+        if fd:
             self.fd_frames += 1
         if len(self._frames) == self._maxlen:
             self.dropped += 1
         now = self._now()
-        if msg.timestamp > 0.0:
+        if stamp > 0.0:
             # the interface's receive stamp (the kernel's, for socketcan) is wall-clock
-            # time: use only its age, so a late wake-up of this thread does not shift
-            # the sample while a clock step cannot (the age is clamped)
-            now -= min(MAX_AGE_S, max(0.0, self._wall() - msg.timestamp))
-        self._frames.append(
-            (now, msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_fd)
-        )
+            # time: use only its age, so reading the frame late does not shift the
+            # sample while a clock step cannot (the age is clamped)
+            now -= min(MAX_AGE_S, max(0.0, self._wall() - stamp))
+        self._frames.append((now, can_id, data, extended, fd))
         self.received += 1
 
     def on_error(self, exc: Exception) -> None:
