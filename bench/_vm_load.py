@@ -4,7 +4,7 @@ The guest (tests/vm/vmharness.py, docs/vm.md) brings up vcan0, starts candump
 into its tmpfs, times a fixed pure-Python loop three times (its speed against
 the host's, measured the same way before and after the boot), starts
 ``apest run --interface socketcan --channel vcan0`` with the built-in
-configuration, and once apest publishes plays the bench's stress drive (4 input
+configuration, and once apest publishes plays the simulator's all-wheel drive (4 input
 messages at 100 Hz: wheel speeds, pressures, driver, vehicle) with ``canplayer``
 at its real rate. After a warm-up it sends SIGUSR1 (a ``health`` report opens the
 window), samples the daemon's utime+stime (/proc/PID/stat) and VmRSS every
@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "tests" / "vm"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vmharness  # noqa: E402
-from _drive import drive_log  # noqa: E402
+from _drive import sim_log  # noqa: E402
 from guestcan import GUEST_CAN_SETUP, GUEST_CAN_STOP, parse_candump  # noqa: E402
 
 LAST_INPUT = 0x18FF130B
@@ -69,7 +69,8 @@ def guest_script(drive: str, runs: list[tuple[str, str, float]], sample: float) 
     for label, pythonpath, duration in runs:
         n = max(1, round(duration / sample))
         env = f"PYTHONPATH={pythonpath} " if pythonpath else ""
-        body.append(f"measure {label} {n} '{env}'")
+        prof = f"-m cProfile -o {out}/{label}/profile.out " if label.endswith("profile") else ""
+        body.append(f"measure {label} {n} '{env}' '{prof}'")
     joined = "\n".join(body)
     return f"""set -euo pipefail
 {GUEST_CAN_SETUP}
@@ -81,11 +82,11 @@ getconf CLK_TCK > {out}/clk_tck.txt
 "$APEST_PYTHON" bench/_vm_recv.py vcan0 > {out}/recv.json || echo "bench: _vm_recv failed"
 echo "bench: receive cost: $(cat {out}/recv.json)"
 measure() {{
-    local label=$1 n=$2 env=$3
+    local label=$1 n=$2 env=$3 prof=$4
     local dir={out}/$label
     mkdir -p $dir /run/apest-state-$label
     date +%s.%N > $dir/daemon-start.txt
-    env $env "$APEST_PYTHON" -m apest run --interface socketcan --channel vcan0 \\
+    env $env "$APEST_PYTHON" $prof -m apest run --interface socketcan --channel vcan0 \\
         --state-dir /run/apest-state-$label > $dir/daemon.log 2>&1 &
     local pid=$!
     for i in $(seq 1 1500); do
@@ -145,14 +146,21 @@ def _pct(vals: list[float], q: float) -> float:
 
 
 def vm_figures(
-    duration: float, sample: float, baseline: Path | None = None, baseline_s: float = 0.0
+    duration: float,
+    sample: float,
+    baseline: Path | None = None,
+    baseline_s: float = 0.0,
+    profile_s: float = 0.0,
 ) -> dict[str, Any]:
     """Boot the VM, run the guest script, and read its files into figures: the
     checkout's apest, after ``baseline`` (a copy of another version's ``apest`` package,
     under the checkout so the guest sees it) for ``baseline_s`` if given."""
-    total = duration + baseline_s + 2 * WARMUP_S
-    minutes = (total + 240) / 60
-    drive = drive_log(60.0 if minutes <= 60 else float(int(minutes) + 1))  # cached
+    total = duration + baseline_s + profile_s + 3 * WARMUP_S
+    # the simulator's all-wheel drive on a flat road, as `apest simulate` makes it and
+    # the VM's scenario 1 plays (the bench's stress drive, a braking every 9 s with its
+    # event fit, saturates the emulated guest: docs/performance.md)
+    longest = max(duration, baseline_s, profile_s) + WARMUP_S + 60
+    drive = sim_log("all_wheels_flat", 15.0 if longest <= 900 else float(int(longest / 60) + 1))
     (ROOT / "out").mkdir(exist_ok=True)
     outdir = Path(tempfile.mkdtemp(prefix="vmload-", dir=ROOT / "out"))
     python = vmharness._guest_python()
@@ -166,6 +174,8 @@ def vm_figures(
     shutil.copytree(ROOT / "apest", snap / "apest", symlinks=True, ignore=ignore)
     shutil.copytree(ROOT / "dbc", snap / "dbc", symlinks=True, ignore=ignore)
     runs.append(("checkout", str(snap), duration))
+    if profile_s > 0:
+        runs.append(("checkout-profile", str(snap), profile_s))
     script = guest_script(str(drive), runs, sample)
     res = vmharness.run_in_vm(script, outdir=outdir, timeout=total + 900)
     host_after = host_loop_s(python)
@@ -191,6 +201,22 @@ def vm_figures(
     for label, _path, _s in runs:
         figures[label] = _run_figures(outdir / label, tck, factor, dump)
     return figures
+
+
+def print_profile(outdir: Path, top: int = 30) -> None:
+    """The guest's cProfile of apest run (its main thread: receive, decode, core, send)."""
+    import io
+    import pstats
+
+    path = outdir / "checkout-profile" / "profile.out"
+    if not path.is_file():
+        return
+    buf = io.StringIO()
+    st = pstats.Stats(str(path), stream=buf)
+    st.sort_stats("tottime").print_stats(top)
+    st.sort_stats("cumulative").print_stats(top)
+    print("\n## cProfile of apest run in the guest (main thread), own and cumulative time")
+    print(buf.getvalue())
 
 
 def _run_figures(
@@ -227,10 +253,18 @@ def _run_figures(
             n_in += 1
         elif ident == LAST_ESTIMATE and last_in is not None:
             lat.append(ts - last_in)
+    core = h.get("core_ticks") or 0
+    # CPU per bus cycle the core was ticked for, as % of a core at 100 cycles a second:
+    # what the daemon would use if it kept up (a saturated guest ticks less often)
+    cpu_s = cpu[-1] - cpu[0]
+    per_cycle = 100 * cpu_s / (core * 0.01) if core else float("nan")
     return {
         "duration_s": round(span, 1),
         "cpu_pct_raw": round(cpu_raw, 2),
         "cpu_pct_scaled": round(cpu_raw / factor, 3),
+        "core_ticks": core,
+        "cpu_pct_at_100hz_raw": round(per_cycle, 2),
+        "cpu_pct_at_100hz_scaled": round(per_cycle / factor, 3),
         "cpu_pct_per_sample": per_sample,
         "rss_mb_start": round(rss[0], 1),
         "rss_mb_end": round(rss[-1], 1),
