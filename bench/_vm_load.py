@@ -85,8 +85,11 @@ measure() {{
     local label=$1 n=$2 env=$3 prof=$4
     local dir={out}/$label
     mkdir -p $dir /run/apest-state-$label
+    env -C /run $env "$APEST_PYTHON" -c "import apest; print(apest.__file__)" > $dir/code.txt
     date +%s.%N > $dir/daemon-start.txt
-    env $env "$APEST_PYTHON" $prof -m apest run --interface socketcan --channel vcan0 \\
+    # from /run: `python -m` puts the working directory (the checkout) first on
+    # sys.path, ahead of PYTHONPATH, and the variant's code would not be the one run
+    env -C /run $env "$APEST_PYTHON" $prof -m apest run --interface socketcan --channel vcan0 \\
         --state-dir /run/apest-state-$label > $dir/daemon.log 2>&1 &
     local pid=$!
     for i in $(seq 1 1500); do
@@ -239,7 +242,19 @@ def _run_figures(
             continue
         if ev.get("event") == "health":
             health.append(ev)
-    h = health[-1] if health else {}
+    # the first report (SIGUSR1) opens the window; the ones after it cover the window
+    # (the daemon's own every 10 min may split it): their counts add up, and of their
+    # tick percentiles the worst is given
+    win = health[1:] or health[-1:]
+    h: dict[str, Any] = {}
+    if win:
+        h = {k: sum(e[k] for e in win) for k in ("ticks", "core_ticks", "overruns", "window_s")}
+        h["window_s"] = round(h["window_s"], 3)
+        for k in ("tick_ms_p50", "tick_ms_p99", "tick_ms_max"):
+            h[k] = max(e[k] for e in win)
+        h["frames"] = {k: sum(e["frames"][k] for e in win) for k in win[0]["frames"]}
+        h["decode"] = {k: sum(e["decode"][k] for e in win) for k in win[0]["decode"]}
+        h["reports"] = len(win)
     w0 = float((d / "window-start.txt").read_text())
     w1 = float((d / "window-end.txt").read_text())
     lat: list[float] = []
@@ -277,6 +292,7 @@ def _run_figures(
         "tick_ms_max": h.get("tick_ms_max"),
         "overruns": h.get("overruns"),
         "health_window_s": h.get("window_s"),
+        "health_reports": h.get("reports"),
         "latency_ms_p50": round(1e3 * _pct(lat, 0.5), 3),
         "latency_ms_p99": round(1e3 * _pct(lat, 0.99), 3),
         "latency_ms_max": round(1e3 * max(lat), 3) if lat else None,
@@ -285,4 +301,5 @@ def _run_figures(
         "frames": h.get("frames"),
         "decode": h.get("decode"),
         "daemon_rc": (d / "daemon-rc.txt").read_text().strip(),
+        "code": (d / "code.txt").read_text().strip(),
     }
