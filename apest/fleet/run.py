@@ -127,26 +127,35 @@ def _run_dask(
     jobs: list[VehicleJob], address: str, n: int, processes: bool
 ) -> Iterator[VehicleResult]:
     dd: Any = require("dask.distributed", "fleet")  # untyped: keep it Any
+    import dask
+
     Client, LocalCluster, as_completed = dd.Client, dd.LocalCluster, dd.as_completed
-    cluster = None
-    if address == "local":
-        cluster = LocalCluster(
-            n_workers=max(1, n),
-            threads_per_worker=1,
-            processes=processes,
-            dashboard_address=None,
-        )
-        client = Client(cluster)
-    else:
-        client = Client(address)
-    try:
-        futures = client.map(replay_vehicle, jobs, pure=False)
-        for fut in as_completed(futures):
-            yield fut.result()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    # Dask's nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536, which makes
+    # glibc hand every large numpy block back to the kernel and fault it in again: a
+    # vehicle's bulk replay took 1.6-1.8x as long in such a worker (bench/fleet_speed.py,
+    # docs/fleet.md). A LocalCluster's workers keep its one-thread settings, not that.
+    environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}))
+    environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        cluster = None
+        if address == "local":
+            cluster = LocalCluster(
+                n_workers=max(1, n),
+                threads_per_worker=1,
+                processes=processes,
+                dashboard_address=None,
+            )
+            client = Client(cluster)
+        else:
+            client = Client(address)
+        try:
+            futures = client.map(replay_vehicle, jobs, pure=False)
+            for fut in as_completed(futures):
+                yield fut.result()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
 
 
 def run_fleet(
