@@ -37,12 +37,20 @@ def _uv() -> str:
     return found
 
 
-def _run(cmd: list[str], cwd: Path, timeout: float = 300, **kw: object) -> str:
+def _exits(
+    cmd: list[str], cwd: Path, code: int, timeout: float = 300, **kw: object
+) -> subprocess.CompletedProcess[str]:
+    """Run ``cmd`` (text output captured) and check it exits ``code``."""
     proc = subprocess.run(
         cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, check=False, **kw
     )  # type: ignore[call-overload]
-    assert proc.returncode == 0, f"{cmd} exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
-    return str(proc.stdout)
+    assert proc.returncode == code, f"{cmd} exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
+    return proc  # type: ignore[no-any-return]
+
+
+def _run(cmd: list[str], cwd: Path, timeout: float = 300, **kw: object) -> str:
+    """Run ``cmd``, check it succeeds, and return its stdout."""
+    return _exits(cmd, cwd, 0, timeout, **kw).stdout
 
 
 @pytest.fixture(scope="module")
@@ -122,16 +130,8 @@ def test_simulate_then_replay_with_the_packaged_dbc_and_preset(
     # the J1939 preset (and its DBC) ship as package data too: it looks for J1939's
     # wheel speeds (HRW) in this log, does not find them, and says so
     (outside / "j1939.toml").write_text('preset = "j1939"\n')
-    proc = subprocess.run(
-        [apest, "replay", "drive.log", "--config", "j1939.toml"],
-        cwd=outside,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert proc.returncode == 2, proc.stderr
-    assert "HRW.FrontAxleLeftWheelSpeed" in proc.stderr and "no frames" in proc.stderr
+    err = _exits([apest, "replay", "drive.log", "--config", "j1939.toml"], outside, 2).stderr
+    assert "HRW.FrontAxleLeftWheelSpeed" in err and "no frames" in err
 
 
 def test_run_on_the_virtual_interface_until_sigterm(installed: Path, outside: Path) -> None:
@@ -165,15 +165,7 @@ def test_run_on_the_virtual_interface_until_sigterm(installed: Path, outside: Pa
 
 
 def test_demo_without_matplotlib_writes_all_but_the_figure(installed: Path, outside: Path) -> None:
-    proc = subprocess.run(
-        [str(installed / "apest"), "demo", "--out", "demo", "--minutes", "1"],
-        cwd=outside,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert proc.returncode == 2, proc.stderr
+    proc = _exits([str(installed / "apest"), "demo", "--out", "demo", "--minutes", "1"], outside, 2)
     assert proc.stderr.strip().splitlines()[-1] == (
         "apest demo: matplotlib is not installed: pip install 'apest[plot]'"
     )
