@@ -276,7 +276,9 @@ row_bad_frames() {
     done
     mark bad_frames end
     health_now
-    more_frames bad_frames 20
+    # long enough for a 1 Hz status frame stamped 1.5 s after the end (about 3 s of
+    # the 40 estimate frames a second; a fast host got here in 0.5 s with 20)
+    more_frames bad_frames 120
     cap_stop bad_frames
     mainpid > "$out/bad_frames/mainpid-after.txt"
 }
