@@ -19,6 +19,7 @@ estimator.weco.rules = [1, 5]: each rule must be 1, 2, 3 or 4
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -92,6 +93,9 @@ class CanConfig:
     #: "auto": "linear" for the default profile, "hold" for the thesis's (Config.resample)
     resample: Literal["auto", "hold", "linear"] = "auto"
     resample_delay_s: float = 0.06
+    #: each core tick runs this long after its wheel-speed frame's stamp, so that the rest
+    #: of that bus cycle's frames are in (apest.tickrule); less than half the tick period
+    lock_offset_s: float = 0.002
     source_address: int = -1
     output_priority: int = 6
     output_source_address: int = 0x80
@@ -499,6 +503,12 @@ def _validate(cfg: Config) -> None:
         c.resample_delay_s,
         "must be between 0.005 and 0.5 s (a little over the slowest wheel speed's period)",
     )
+    _check(
+        math.isfinite(c.lock_offset_s) and 0.0 <= c.lock_offset_s < 0.5 * cfg.estimator.dt,
+        "can.lock_offset_s",
+        c.lock_offset_s,
+        f"must be >= 0 and less than half the tick period ({0.5 * cfg.estimator.dt:g} s)",
+    )
     _check(0 <= c.output_priority <= 7, "can.output_priority", c.output_priority, "must be 0..7")
     _check(
         0 <= c.output_source_address <= 253,
@@ -661,6 +671,28 @@ def parse_config(
         cfg = _apply(cfg, layer, src, folder)
     _validate(cfg)
     return cfg
+
+
+def with_lock_offset(cfg: Config, seconds: float | None) -> Config:
+    """``cfg`` with the tick rule's lock offset set from ``--lock-offset-ms`` (None: as is).
+
+    >>> with_lock_offset(load_config(), 0.003).can.lock_offset_s
+    0.003
+    >>> with_lock_offset(load_config(), -0.05)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    apest.config.ConfigError: --lock-offset-ms -50: must be >= 0 and less than half ... (5 ms)
+    """
+    if seconds is None:
+        return cfg
+    half = 0.5 * cfg.estimator.dt
+    if not (math.isfinite(seconds) and 0.0 <= seconds < half):
+        ms = f"{seconds * 1e3:g}"
+        raise ConfigError(
+            f"--lock-offset-ms {ms}: must be >= 0 and less than half the tick period "
+            f"({half * 1e3:g} ms)"
+        )
+    return dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, lock_offset_s=seconds))
 
 
 def load_config(path: str | Path | None = None, *, profile: str | None = None) -> Config:

@@ -1,28 +1,51 @@
-"""The engine: decoder, estimator core and publisher, driven by replay and daemon alike.
+"""The engine: decoder, tick rule, estimator core and publisher, the same for daemon and replay.
 
-The shell hands it frames (:meth:`Engine.on_frame`) and calls :meth:`Engine.tick`
-every 10 ms with the tick's time; it returns the braking events that ended and
-the frames to publish (per-wheel estimates at ``output.estimate_rate_hz``, the
-status at ``output.status_rate_hz``). Same inputs, same outputs: a replayed log
-gives the estimates the live daemon gave.
+A shell hands it every received frame with its receive stamp
+(:meth:`Engine.feed`). The tick rule (:mod:`apest.tickrule`) decides from the
+stamps alone when the core ticks and which frames go before each tick, so what
+the engine computes depends on the frames and their stamps only, never on when
+a shell happens to call it. Each core tick returns the braking events that
+ended and the frames to publish (per-wheel estimates at
+``output.estimate_rate_hz``, the status at ``output.status_rate_hz``):
+
+* the live daemon calls :meth:`feed` for each frame it read and :meth:`due`
+  with its clock, so a tick also runs once its time has passed without waiting
+  for the next bus cycle;
+* the streaming replay calls :meth:`feed` for each frame of the log and
+  :meth:`finish` at its end;
+* the bulk replay runs the rule over arrays (:meth:`apest.tickrule.TickRule.block`)
+  and the core's block form (:meth:`tick_many`), bit for bit the same.
+
+A recording of the live bus therefore replays to the estimate frames the daemon
+published (docs/daemon.md, ``apest replay --verify``).
+
+>>> from apest.config import load_config
+>>> e = Engine(load_config())
+>>> e.feed(0x18FF100B, bytes(8), 100.000) is None   # a wheel-speed frame: a tick at +2 ms
+True
+>>> [round(tick.t, 3) for tick in e.feed(0x18FF100B, bytes(8), 100.010)]
+[100.002]
 """
 
 from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from apest.config import Config, ConfigError
-from apest.core.estimator import Estimator, Marks
+from apest.core.estimator import Estimator, FitHook, Marks
 from apest.core.event import EventResult
 from apest.core.resample import Resampler
 from apest.core.signals import VEHICLE_INPUTS
 from apest.core.wheel import Snapshot, WheelEstimator
-from apest.io.codec import InputDecoder, OutputEncoder
+from apest.io.codec import DecodeCounters, InputDecoder, MessageDecoder, OutputEncoder
+from apest.tickrule import TickRule
 
 #: input groups of APEST_Status.StaleInputs / MissingInputs (bit -> inputs)
 STATUS_GROUPS: tuple[tuple[int, tuple[str, ...]], ...] = (
@@ -36,78 +59,171 @@ Published = tuple[int, bytes]
 FloatArray = npt.NDArray[np.float64]
 
 
+class Tick(NamedTuple):
+    """One core tick: its time, the braking events that ended in it, what it publishes."""
+
+    t: float
+    events: list[EventResult]
+    frames: list[Published]
+
+
+@dataclass(frozen=True, slots=True)
+class Counters:
+    """What the engine has counted, for the report, the status frame and the health log."""
+
+    decode: dict[str, int]
+    core_ticks: int
+    rule_steps: int
+    late_frames: int
+    fit_errors: int
+
+
 class Engine:
-    """One vehicle's estimator with its CAN decoding and publishing."""
+    """One vehicle's estimator with its CAN decoding, its tick rule and its publishing."""
 
     def __init__(self, config: Config) -> None:
         self.config = config
         present = [n for n, ref in config.inputs.items() if ref]
         self.estimator = Estimator(config.estimator, present)
-        self.store = self.estimator.store
-        self.decoder = InputDecoder(config, self.store.index)
-        wheels = [w.name for w in config.estimator.wheels]
-        self.encoder = OutputEncoder(config, wheels)
-        clash = set(self.encoder.output_ids) & set(self.decoder.extended_ids)  # outputs: 29-bit
-        if clash:
-            ids = ", ".join(f"0x{i:08X}" for i in sorted(clash))
-            raise ConfigError(f"apest would transmit on ids it reads: {ids}; change can.output_*")
+        self._store = self.estimator.store
+        self.decoder = InputDecoder(config, self._store.index)
+        self._wheel_names = [w.name for w in config.estimator.wheels]
+        self._outputs(config)
         dt = config.estimator.dt
-        self._every_estimate = max(1, round(1.0 / (config.output.estimate_rate_hz * dt)))
-        self._every_status = max(1, round(1.0 / (config.output.status_rate_hz * dt)))
         self._max_age = config.estimator.stale_after_s
+        delay = config.can.resample_delay_s if config.resample == "linear" else 0.0
+        stale_ticks = math.ceil((config.estimator.stale_after_s + delay) / dt) + 2
+        #: which frames go into which core tick (apest.tickrule): the core idles once the
+        #: inputs have gone stale in it (it runs ``delay`` behind) and an estimate frame
+        #: said so
+        self.rule = TickRule(dt, config.can.lock_offset_s, stale_ticks + self._every_estimate)
         self._group_idx = [
-            (bit, [i for n, i in self.store.index.items() if n.startswith(prefixes)])
+            (bit, [i for n, i in self._store.index.items() if n.startswith(prefixes)])
             for bit, prefixes in STATUS_GROUPS
         ]
-        self._encoded: dict[tuple[str, Snapshot, bool], Published] = {}
         self.t_start: float | None = None
         self.overruns = 0
         self.bus_errors = 0
         self.fit_errors = 0  # events dropped because their fit raised (APEST_Status.FitErrors)
         #: ``can.resample = "linear"``: frames go to the resampler, which fills the store as
         #: of ``resample_delay`` before each tick (apest.core.resample); None: held
-        self.resampler: Resampler | None = None
+        self._resampler: Resampler | None = None
         self.resample_delay = 0.0
+        names = self._store.names
+        self._arrived_v = [math.nan] * len(names)
+        self._arrived_t = [math.nan] * len(names)
         if config.resample == "linear":
-            names = self.store.names
             self.resample_delay = config.can.resample_delay_s
             interpolated = [n.startswith("speed_") for n in names]
-            self.resampler = Resampler(len(names), interpolated, self.resample_delay)
-            self._arrived_v = [math.nan] * len(names)
-            self._arrived_t = [math.nan] * len(names)
-        #: each input message's store indices (on_frame runs per frame: 400 a second)
+            self._resampler = Resampler(len(names), interpolated, self.resample_delay)
+        #: each input message's store indices (feed runs per frame: 400 a second)
         self._target_idx = {id(m): tuple(i for i, _ in m.targets) for m in self.decoder.messages}
+        #: the anchor of the tick rule: the first wheel's speed (its store index, message)
+        self._anchor = self._store.index[f"speed_{self._wheel_names[0]}"]
+        self._anchor_msg = next(
+            (m for m in self.decoder.messages if any(i == self._anchor for i, _ in m.targets)),
+            None,
+        )
+        self._lookup_cache: dict[int, MessageDecoder | None] = {}
 
-    def on_frame(
+    def _outputs(self, config: Config) -> None:
+        """The encoder and the publishing periods of ``config`` (also on a reload)."""
+        encoder = OutputEncoder(config, self._wheel_names)
+        clash = set(encoder.output_ids) & set(self.decoder.extended_ids)  # outputs: 29-bit
+        if clash:
+            ids = ", ".join(f"0x{i:08X}" for i in sorted(clash))
+            raise ConfigError(f"apest would transmit on ids it reads: {ids}; change can.output_*")
+        dt = config.estimator.dt
+        self.encoder = encoder
+        self._every_estimate = max(1, round(1.0 / (config.output.estimate_rate_hz * dt)))
+        self._every_status = max(1, round(1.0 / (config.output.status_rate_hz * dt)))
+        self._encoded: dict[tuple[str, Snapshot, bool], Published] = {}
+
+    # -- frames in, ticks out -------------------------------------------------------------
+
+    def lookup(self, can_id: int, extended: bool = True) -> MessageDecoder | None:
+        """The input message a frame id carries, or None (cached per id)."""
+        key = can_id if extended else ~can_id  # 11-bit and 29-bit ids apart
+        try:
+            return self._lookup_cache[key]
+        except KeyError:
+            dec = self.decoder.lookup(can_id, extended)
+            if len(self._lookup_cache) < 4096:
+                self._lookup_cache[key] = dec
+            return dec
+
+    def feed(
         self, can_id: int, data: bytes, t: float, extended: bool = True, fd: bool = False
-    ) -> str | None:
-        """Decode one received frame (an 11-bit id if not ``extended``; CAN FD if ``fd``)
-        into the signal store, or the resampler; return its problem or None."""
-        if self.resampler is None:
-            return self.decoder.decode(
-                can_id, data, t, self.store.values, self.store.times, extended, fd
-            )
-        dec = self.decoder.lookup(can_id, extended)
-        arrived_v, arrived_t = self._arrived_v, self._arrived_t
+    ) -> list[Tick] | None:
+        """One received frame (an 11-bit id if not ``extended``; CAN FD if ``fd``) stamped
+        ``t``: the core ticks it is the first frame after, then its signals into the
+        store. Returns those ticks (None: none). A frame of no input message is counted
+        and changes nothing else: the rule ignores it too."""
+        dec = self.lookup(can_id, extended)
         if dec is None:
-            return self.decoder.decode(can_id, data, t, arrived_v, arrived_t, extended, fd)
-        idx = self._target_idx.get(id(dec))
-        if idx is None:  # a decoder built after this engine (not the case today)
-            idx = tuple(i for i, _ in dec.targets)
+            self.decoder.counters.unknown_id += 1
+            return None
+        rule = self.rule
+        due = rule.before(t)
+        out = [self._core_tick(at) for at in due] if due else None
+        rule.after(t, self._apply(dec, data, t, fd))
+        return out
+
+    def _apply(self, dec: MessageDecoder, data: bytes, t: float, fd: bool) -> bool:
+        """Decode a frame of a known input message; return whether it wrote the anchor."""
+        anchor = dec is self._anchor_msg
+        if self._resampler is None:
+            values, times = self._store.values, self._store.times
+            if not anchor:
+                self.decoder.decode_message(dec, data, t, values, times, fd)
+                return False
+            a = self._anchor
+            before = times[a]
+            times[a] = math.nan
+            self.decoder.decode_message(dec, data, t, values, times, fd)
+            if times[a] == times[a]:
+                return True
+            times[a] = before  # the frame did not carry it (too short, another mux page)
+            return False
+        arrived_v, arrived_t = self._arrived_v, self._arrived_t
+        idx = self._target_idx[id(dec)]
         for i in idx:
             arrived_t[i] = math.nan  # what the frame does not write stays NaN
-        problem = self.decoder.decode(can_id, data, t, arrived_v, arrived_t, extended, fd)
-        push = self.resampler.push
+        self.decoder.decode_message(dec, data, t, arrived_v, arrived_t, fd)
+        push = self._resampler.push
         for i in idx:
             if arrived_t[i] == arrived_t[i]:
                 push(i, t, arrived_v[i])
-        return problem
+        return anchor and arrived_t[self._anchor] == arrived_t[self._anchor]
+
+    def due(self, now: float, grace: float) -> list[Tick] | None:
+        """The live daemon's clock reads ``now`` (the receive stamps' clock): the ticks
+        whose time plus ``grace`` has passed (:meth:`apest.tickrule.TickRule.due`)."""
+        due = self.rule.due(now, grace)
+        return [self._core_tick(at) for at in due] if due else None
+
+    def finish(self, until: float | None = None) -> list[Tick]:
+        """The end of a log: the last wheel-speed frame's tick, if it has not run; with
+        ``until`` (the recording's last stamp), every tick due by then, as the live
+        daemon ran them once the frames stopped."""
+        due = self.rule.finish() if until is None else self.rule.due(until, 0.0)
+        return [self._core_tick(at) for at in due]
+
+    def deadline(self, grace: float) -> float | None:
+        """When (the stamps' clock) :meth:`due` runs the next tick; None while the core idles."""
+        return self.rule.deadline(grace)
+
+    def _core_tick(self, t: float) -> Tick:
+        events, frames = self.tick(t)
+        return Tick(t, events, frames)
 
     def tick(self, t: float) -> tuple[list[EventResult], list[Published]]:
-        """One tick at time ``t`` (the core's time is ``t - resample_delay``)."""
-        if self.resampler is not None:
+        """One core tick at time ``t`` (the core's time is ``t - resample_delay``). The
+        tick rule decides when: only the rule's drivers (:meth:`feed`, :meth:`due`,
+        :meth:`finish`, the bulk replay) call it."""
+        if self._resampler is not None:
             t = t - self.resample_delay
-            self.resampler.fill(t, self.store.values, self.store.times)
+            self._resampler.fill(t, self._store.values, self._store.times)
         if self.t_start is None:
             self.t_start = t
         events = self.estimator.tick(t)
@@ -175,6 +291,8 @@ class Engine:
         self.fit_errors = fit_errors + len(error_rows)
         return events, published, frames
 
+    # -- what is published ----------------------------------------------------------------
+
     def estimate_frames(self) -> list[Published]:
         return [self._estimate_frame(w, w.snapshot(), w.stale) for w in self.estimator.wheels]
 
@@ -201,7 +319,7 @@ class Engine:
 
     def input_masks(self, t: float) -> tuple[int, int]:
         """(stale, missing) bit masks of the input groups, for APEST_Status."""
-        values, times, max_age = self.store.values, self.store.times, self._max_age
+        values, times, max_age = self._store.values, self._store.times, self._max_age
         stale = missing = 0
         for bit, idx in self._group_idx:
             if any(values[i] != values[i] and times[i] > -1e300 for i in idx):
@@ -225,3 +343,120 @@ class Engine:
                 "FitErrors": self.fit_errors,
             }
         )
+
+    # -- what the shells read and set --------------------------------------------------
+
+    @property
+    def wheels(self) -> list[WheelEstimator]:
+        """The per-wheel estimators, in the configuration's order."""
+        return self.estimator.wheels
+
+    @property
+    def core_ticks(self) -> int:
+        return self.estimator.ticks
+
+    @property
+    def decode_counters(self) -> DecodeCounters:
+        return self.decoder.counters
+
+    def counters(self) -> Counters:
+        """A copy of every counter, for reports and the health log."""
+        return Counters(
+            self.decoder.counters.as_dict(),
+            self.estimator.ticks,
+            self.rule.steps,
+            self.rule.late,
+            self.fit_errors,
+        )
+
+    def learned_state(self) -> dict[str, dict[str, float]]:
+        """Each wheel's learned state, for the state file (:meth:`Estimator.state_dict`)."""
+        return self.estimator.state_dict()
+
+    def restore(self, state: Mapping[str, dict[str, float]]) -> None:
+        """Resume a learned state (raises KeyError/ValueError/TypeError on a bad one)."""
+        self.estimator.restore(dict(state))
+
+    def set_fit_hook(self, hook: FitHook | None) -> None:
+        """Wrap every event fit the core starts (fault injection: apest.daemon.inject)."""
+        self.estimator.fit_hook = hook
+
+    def input_report(self) -> dict[str, dict[str, Any]]:
+        """Per configured input: where it comes from and how often it was seen."""
+        return self.decoder.role_report()
+
+    @property
+    def input_messages(self) -> list[MessageDecoder]:
+        """Every input message's decoder (the bulk replay decodes them as arrays)."""
+        return self.decoder.messages
+
+    @property
+    def anchor_message(self) -> MessageDecoder | None:
+        """The message of the tick rule's anchor (the first wheel's speed), if configured."""
+        return self._anchor_msg
+
+    @property
+    def anchor_index(self) -> int:
+        """The store index of the anchor input."""
+        return self._anchor
+
+    # -- the bulk replay's access to the state a block leaves ---------------------------
+
+    @property
+    def input_width(self) -> int:
+        return len(self._store.values)
+
+    @property
+    def bulk_ok(self) -> bool:
+        """Whether blocks of ticks (:meth:`tick_many`) serve this configuration."""
+        return self.estimator.bulk_ok
+
+    @property
+    def interpolated(self) -> list[bool] | None:
+        """Per input, whether the resampler interpolates it; None: inputs are held."""
+        return None if self._resampler is None else list(self._resampler.interpolated)
+
+    def set_inputs(self, values: list[float], times: list[float]) -> None:
+        """Put the store as a block of frames left it (bulk replay)."""
+        self._store.values[:] = values
+        self._store.times[:] = times
+
+    def set_resampled(
+        self, i: int, held_t: float, held_v: float, pending_t: list[float], pending_v: list[float]
+    ) -> None:
+        """Put input i's resampler state as a block of frames left it (bulk replay)."""
+        assert self._resampler is not None
+        self._resampler.set_state(i, held_t, held_v, pending_t, pending_v)
+
+    def set_decode_counts(self, row: list[int]) -> None:
+        """The decoder's counters, in :data:`apest.io.codec.COUNTER_FIELDS` order."""
+        self.decoder.counters.set_all(row)
+
+    def add_seen(self, message: str, n: int) -> None:
+        self.decoder.seen[message] += n
+
+    # -- a reload -------------------------------------------------------------------
+
+    def reconfigure(self, config: Config) -> list[str]:
+        """Take a new configuration whose estimator fingerprint is this one's.
+
+        Everything the engine has learned and holds carries over: the estimator (learned
+        state, reference windows, an event or fit in progress), the signal store, the
+        resampler, the tick rule, the decoder and every counter. What is published (ids,
+        rates) is the new configuration's; the encoded-frame cache carries over if that
+        is unchanged. Returns the settings that differ but apply only at the next start.
+        """
+        old = self.config
+        if (config.output, config.can.output_priority, config.can.output_source_address) != (
+            old.output,
+            old.can.output_priority,
+            old.can.output_source_address,
+        ):
+            self._outputs(config)  # raises ConfigError on a clash; nothing changed then
+        self.config = config
+        later = [
+            f"can.{k}"
+            for k in ("resample", "resample_delay_s", "lock_offset_s", "semantics")
+            if getattr(config.can, k) != getattr(old.can, k)
+        ]
+        return later

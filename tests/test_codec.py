@@ -383,14 +383,19 @@ def test_engine_publishing_rates_and_status_masks() -> None:
     eng = Engine(load_config())
     status = DB.get_message_by_name("APEST_Status")
     published: list[tuple[int, bytes]] = []
-    for k in range(200):
-        t = 100.0 + 0.01 * k
-        eng.on_frame(SPEEDS, _speeds(50.0, 50.0, 50.0, 50.0), t)
-        data = bytearray(8)
-        data[0:2] = (0xFB00).to_bytes(2, "little")  # FL pressure: no value
-        eng.on_frame(PRESSURES, bytes(data), t)
-        eng.on_frame(SPEEDS, bytes(7), t)  # short: a decode error
-        published.extend(eng.tick(t)[1])
+    data = bytearray(8)
+    data[0:2] = (0xFB00).to_bytes(2, "little")  # FL pressure: no value
+    cycle = (
+        (0.0, SPEEDS, _speeds(50.0, 50.0, 50.0, 50.0)),
+        (0.0002, PRESSURES, bytes(data)),
+        (0.0004, SPEEDS, bytes(7)),  # short: a decode error
+    )
+    for k in range(200):  # 200 bus cycles: 200 core ticks, the last one at the end
+        for dt, can_id, payload in cycle:
+            for tick in eng.feed(can_id, payload, 100.0 + 0.01 * k + dt) or ():
+                published.extend(tick.frames)
+    for tick in eng.finish():
+        published.extend(tick.frames)
     ids = [i for i, _ in published]
     assert ids.count(0x18FF2080) == 20  # 10 Hz over 2 s
     assert ids.count(0x18FF2F80) == 2  # 1 Hz

@@ -13,7 +13,6 @@ import contextlib
 import gc
 import gzip
 import importlib
-import itertools
 import json
 import math
 import os
@@ -36,9 +35,8 @@ from apest.io.bulkdecode import decode_array
 from apest.io.codec import CompiledSignal, compile_signal
 from apest.io.frames import parse_line
 from apest.io.logformats import iter_log
-from apest.replay.bulk import _Schedule, chunks_of, fast_replay_log, replay_with
+from apest.replay.bulk import chunks_of, fast_replay_log, replay_with
 from apest.replay.streaming import StrictError, replay_log
-from apest.replay.ticks import TickClock
 from apest.sim.output import write_outputs
 from apest.sim.scenarios import builtin_names
 
@@ -412,38 +410,6 @@ def test_same_on_fuzzed_logs(drive: Path, tmp_path: Path, edits: list[Any], chun
     b = fast_replay_log(p, cfg, chunk_bytes=chunk)
     assert json.dumps(a.report) == json.dumps(b.report)
     assert a.bad_lines == b.bad_lines
-
-
-def _schedule_oracle(ts: list[float], dt: float, stale_ticks: int) -> list[tuple[float, int]]:
-    """replay_log's tick rules frame by frame: (tick time, frames applied before it)."""
-    clock = TickClock(dt, stale_ticks)
-    return [(at, j) for j, t in enumerate(ts) for at in clock.ticks_before(t)]
-
-
-@settings(max_examples=150, deadline=None)
-@given(
-    steps=st.lists(
-        st.one_of(
-            st.sampled_from([0.0, 0.0002, 0.0025, 0.01, 0.01, 0.0100001, 0.03]),
-            st.floats(-0.05, 0.05),
-            st.floats(0.9, 4.0),  # gaps around and beyond MAX_GAP_S
-        ),
-        min_size=1,
-        max_size=300,
-    ),
-    cuts=st.lists(st.integers(0, 300), max_size=5),
-)
-def test_schedule_equals_the_streaming_rules(steps: list[float], cuts: list[int]) -> None:
-    ts = (1_700_000_000.0 + np.cumsum(steps)).tolist()
-    dt, stale = 0.01, 11
-    expected = _schedule_oracle(ts, dt, stale)
-    sched = _Schedule(dt, stale)
-    got: list[tuple[float, int]] = []
-    edges = sorted({0, len(ts), *(c for c in cuts if c < len(ts))})
-    for a, b in itertools.pairwise(edges):
-        ticks, bounds = sched.ticks_of(np.array(ts[a:b]))
-        got.extend(zip(ticks.tolist(), (a + bounds).tolist(), strict=True))
-    assert got == expected
 
 
 @pytest.mark.parametrize(

@@ -88,7 +88,7 @@ def inspect_log(path: Any, config: Any, fmt: str = "auto") -> tuple[Any, Inspect
     decoder = engine.decoder
     messages = decoder.messages
     index = {id(d): m for m, d in enumerate(messages)}
-    names = {i: n for n, i in engine.store.index.items()}
+    names = {i: n for n, i in engine.estimator.store.index.items()}
     out = Inspection(roles={n: _Seen() for n in decoder.roles})
     known: dict[int, int] = {}
     source, _size = chunks_of(path, fmt)

@@ -35,3 +35,20 @@ def add_log_format(p: argparse.ArgumentParser) -> None:
         metavar="FORMAT",
         help="log format: auto (detect from the content; default), " + ", ".join(FORMATS),
     )
+
+
+def add_lock_offset(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--lock-offset-ms",
+        type=float,
+        metavar="MS",
+        help="run each core tick this long after its wheel-speed frame's stamp, instead of "
+        "the configuration's can.lock_offset_s (2 ms by default); a replay of a recorded "
+        "bus needs the value the daemon ran with",
+    )
+
+
+def lock_offset_s(args: argparse.Namespace) -> float | None:
+    """``--lock-offset-ms`` in seconds, or None when not given."""
+    ms = args.lock_offset_ms
+    return None if ms is None else ms / 1000.0

@@ -71,6 +71,8 @@ class Marks:
 
 
 _Job = Generator[None, None, list[WheelFit | None]]
+#: wraps each event fit the estimator starts: (its number from 1, its steps) -> steps
+FitHook = Callable[[int, _Job], _Job]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -133,6 +135,10 @@ class Estimator:
         # a running fit: its steps and the events it will settle, per wheel
         self._job: _Job | None = None
         self._job_events: list[list[EventResult]] = []
+        #: fits started so far, and a wrapper for each new one (the daemon's fault
+        #: injection, apest.daemon.inject; None in normal use)
+        self.fits_started = 0
+        self.fit_hook: FitHook | None = None
 
     def _input_problem(self, i: int, t: float) -> str | None:
         """'missing_inputs' / 'stale_inputs' when input i cannot be used now."""
@@ -265,6 +271,9 @@ class Estimator:
             ),
             len(self.wheels),
         )
+        self.fits_started += 1
+        if self.fit_hook is not None:
+            self._job = self.fit_hook(self.fits_started, self._job)
 
     def _step(self, out: list[EventResult]) -> None:
         assert self._job is not None

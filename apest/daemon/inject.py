@@ -9,8 +9,9 @@ faults that cannot be caused from outside the process:
 - ``save_pause_s=S``: every state save pauses S seconds with half of its
   temporary file written, so that a ``kill -9`` lands in the middle of a save.
 
-The pure core is not changed for this: the fit is wrapped on the daemon's own
-estimator instance (:func:`arm_fit_error`), nothing global is patched. An armed
+The pure core is not changed for this: it offers a hook that wraps each event
+fit it starts (:meth:`apest.engine.Engine.set_fit_hook`), and :func:`fit_error_hook`
+is such a wrapper; nothing global is patched. An armed
 daemon says so at start (``fault_injection_armed``, a warning).
 
 >>> parse_faults("fit_error=2, save_pause_s=1.5")
@@ -28,6 +29,8 @@ from __future__ import annotations
 import math
 from collections.abc import Generator
 from typing import Any
+
+from apest.core.estimator import FitHook
 
 ENV = "APEST_FAULT_INJECT"
 KNOWN = ("fit_error", "save_pause_s")
@@ -74,20 +77,11 @@ def _faulty(job: Generator[None, None, Any], n: int) -> Generator[None, None, An
     return (yield from job)
 
 
-def arm_fit_error(estimator: Any, nth: int) -> None:
-    """Make the ``nth`` event fit that ``estimator`` starts raise on its first step.
+def fit_error_hook(nth: int) -> FitHook:
+    """A fit hook (:meth:`apest.engine.Engine.set_fit_hook`) that makes the ``nth`` event
+    fit raise an :class:`InjectedFault` at its first step, and leaves the others be."""
 
-    The estimator starts a fit by ``_launch`` setting its ``_job`` (the fit's
-    steps); the wrapper lets it, then wraps the N-th job in :func:`_faulty`.
-    """
-    launch = estimator._launch
-    launched = [0]
+    def hook(n: int, job: Generator[None, None, Any]) -> Generator[None, None, Any]:
+        return _faulty(job, n) if n == nth else job
 
-    def wrapped(*args: Any, **kwargs: Any) -> None:
-        launch(*args, **kwargs)
-        if estimator._job is not None:
-            launched[0] += 1
-            if launched[0] == nth:
-                estimator._job = _faulty(estimator._job, nth)
-
-    estimator._launch = wrapped
+    return hook

@@ -100,6 +100,18 @@ class Chunk:
     def __len__(self) -> int:
         return len(self.t)
 
+    def part(self, a: int, b: int) -> Chunk:
+        """Frames ``a`` to ``b`` (no bad lines: they belong to the whole chunk)."""
+        return Chunk(
+            self.t[a:b],
+            self.can_id[a:b],
+            self.extended[a:b],
+            self.dlen[a:b],
+            self.payload[a:b],
+            [],
+            self.fd[a:b],
+        )
+
 
 @dataclass(frozen=True)
 class _Layout:

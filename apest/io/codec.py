@@ -498,8 +498,16 @@ class DecodeCounters:
         """Frames that failed to decode (for APEST_Status.DecodeErrors)."""
         return self.short_dlc + self.out_of_range + self.fd_mismatch
 
+    #: the counters in the order a row of them is kept (the bulk replay's per-tick arrays)
+    FIELDS = ("decoded", "unknown_id", "short_dlc", "out_of_range", "missing_values", "fd_mismatch")
+
     def as_dict(self) -> dict[str, int]:
         return {k: getattr(self, k) for k in self.__slots__}
+
+    def set_all(self, row: list[int]) -> None:
+        """Set every counter from a row in :attr:`FIELDS` order."""
+        for k, v in zip(self.FIELDS, row, strict=True):
+            setattr(self, k, v)
 
 
 def _unit_of(
@@ -668,11 +676,23 @@ class InputDecoder:
         missing). A multiplexed signal that the frame does not carry keeps its value
         and time. Bytes past the message's length are not read.
         """
-        c = self.counters
         dec = self.lookup(can_id, extended)
         if dec is None:
-            c.unknown_id += 1
+            self.counters.unknown_id += 1
             return "unknown_id"
+        return self.decode_message(dec, data, t, values, times, fd)
+
+    def decode_message(
+        self,
+        dec: MessageDecoder,
+        data: bytes,
+        t: float,
+        values: list[float],
+        times: list[float],
+        fd: bool = False,
+    ) -> str | None:
+        """:meth:`decode` of a frame whose message :meth:`lookup` found already."""
+        c = self.counters
         if fd is not dec.fd:
             c.fd_mismatch += 1
             return "fd_mismatch"

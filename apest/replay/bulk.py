@@ -10,8 +10,9 @@
 2. decode the configured signals with array rules (:mod:`apest.io.bulkdecode`),
    grouped by the message the engine's own :class:`~apest.io.codec.InputDecoder`
    finds for each id;
-3. find the ticks with the streaming replay's own :class:`~apest.replay.ticks.TickClock`
-   (its rules as arrays between gaps, the rules themselves at a gap);
+3. find the ticks by the tick rule the daemon and the streaming replay run
+   (:meth:`apest.tickrule.TickRule.block`: the rule on arrays, bit for bit its
+   frame-by-frame form);
 4. forward-fill per input: the store's values and times at each tick are those
    of the last frame in file order before it (short-DLC frames ignored,
    no-value and out-of-range as NaN), and the decoder's counters likewise;
@@ -48,133 +49,65 @@ from apest.core.event import EventResult
 from apest.core.resample import BlockState, place, resample_block
 from apest.engine import Engine
 from apest.io.bulkcandump import CHUNK_BYTES, Chunk, iter_chunks
-from apest.io.bulkdecode import decode_message, supported
-from apest.io.codec import EFF_FLAG, MessageDecoder
-from apest.io.frames import Frame, format_line
+from apest.io.bulkdecode import decode_message, selected, supported
+from apest.io.codec import EFF_FLAG, DecodeCounters
+from apest.io.frames import Frame
 from apest.io.logformats import BadLine, detect_format, iter_log
 from apest.io.logformats.textio import decompressed_size
 from apest.replay.progress import Progress
 from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, finish_result
 from apest.replay.streaming import log_file, replay_log, replay_with_engine
-from apest.replay.ticks import MAX_GAP_S, TickClock, tick_runner
+from apest.replay.ticks import TickSink
 
-#: a frame this far (in ticks) from a tick time may start one: the exact schedule decides
-_MARGIN = 0.01
-#: decoder counters, in the order the per-tick arrays keep them
-_COUNTERS = ("decoded", "unknown_id", "short_dlc", "out_of_range", "missing_values", "fd_mismatch")
-
-
-def _decoders(engine: Engine) -> list[MessageDecoder]:
-    """The input messages, as the engine's decoder knows them."""
-    return engine.decoder.messages
-
-
-@dataclass
-class _Schedule(TickClock):
-    """The streaming replay's tick schedule (:class:`~apest.replay.ticks.TickClock`) for the
-    frames of a chunk at once, carried from chunk to chunk."""
-
-    t_max: float = -math.inf  # latest frame time so far
-
-    def ticks_of(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-        """Tick times and, per tick, the number of the chunk's frames applied before it."""
-        if not len(t):
-            return np.zeros(0), np.zeros(0, dtype=np.int64)
-        self.start(float(t[0]))  # the log's first frame sets the grid, ticks nothing
-        prev = np.maximum.accumulate(np.concatenate(([self.t_max], t[:-1])))
-        cand = t > prev  # a frame not later than an earlier one cannot start a tick
-        cand &= ~self._inside_one_period(prev, t)
-        idx = np.flatnonzero(cand)  # records of the running maximum: strictly increasing
-        tc = t[idx]
-        # a frame after a gap goes through the scalar rules; the next tick is never before
-        # the previous candidate, so only these can be gaps
-        maybe_gap = np.flatnonzero(np.diff(tc) > MAX_GAP_S - 2 * self.dt) + 1
-        ticks: list[NDArray[np.float64]] = []
-        bounds: list[NDArray[np.int64]] = []
-        edges = [0, *maybe_gap.tolist(), len(tc)]
-        for a, b in itertools.pairwise(edges):
-            if a == b:
-                continue
-            one_t, one_b = self._scalar(float(tc[a]), int(idx[a]))  # the first, or a gap
-            ticks.append(one_t)
-            bounds.append(one_b)
-            a += 1
-            if a < b:
-                run_t, run_pos = self._run(tc[a:b])
-                ticks.append(run_t)
-                bounds.append(idx[a:b][run_pos])
-        self.t_max = max(self.t_max, float(t.max()))
-        if not ticks:
-            return np.zeros(0), np.zeros(0, dtype=np.int64)
-        return np.concatenate(ticks), np.concatenate(bounds)
-
-    def _scalar(self, tj: float, j: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-        """The streaming replay's very rules for one frame that may start ticks."""
-        ticks = self.ticks_before(tj)
-        return np.array(ticks, dtype=np.float64), np.full(len(ticks), j, dtype=np.int64)
-
-    def _run(self, tc: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-        """Ticks of increasing frame times with no gap among them, and the position of
-        the frame that starts each: every grid point before the last, each started by
-        the first frame later than it (what the scalar rules do frame by frame)."""
-        dt, base, k = self.dt, self.base, self.k
-        last = float(tc[-1])
-        end = k + max(0, math.ceil((last - self.next_tick) / dt))
-        while base + end * dt < last:
-            end += 1
-        while end > k and base + (end - 1) * dt >= last:
-            end -= 1
-        grid = np.arange(k, end, dtype=np.float64) * dt + base
-        self.k = end
-        self.next_tick = base + end * dt
-        pos: NDArray[np.int64] = np.searchsorted(tc, grid, side="right").astype(np.int64)
-        return grid, pos
-
-    def _inside_one_period(
-        self, prev: NDArray[np.float64], t: NDArray[np.float64]
-    ) -> NDArray[np.bool_]:
-        """Frames whose time and the latest earlier time lie well inside one tick period.
-
-        The next tick is a grid point ``base + k * dt`` not before the latest
-        earlier frame, so it is not before the end of that period either, and the
-        frame cannot start a tick. The margin (1 % of a period) dwarfs rounding.
-        """
-        with np.errstate(invalid="ignore"):
-            qp = (prev - self.base) / self.dt
-            qt = (t - self.base) / self.dt
-            fp, ft = np.floor(qp), np.floor(qt)
-            inside: NDArray[np.bool_] = (
-                (fp == ft)
-                & (qp - fp > _MARGIN)
-                & (qp - fp < 1 - _MARGIN)
-                & (qt - ft > _MARGIN)
-                & (qt - ft < 1 - _MARGIN)
-            )
-        return inside
+_COUNTERS = DecodeCounters.FIELDS
 
 
 class _Filler:
     """Decodes a chunk and forward-fills the store and counters to each tick."""
 
     def __init__(self, engine: Engine) -> None:
-        self.decoder = engine.decoder
-        self.messages = _decoders(engine)
+        self.engine = engine
+        self.messages = engine.input_messages
         self._index = {id(d): m for m, d in enumerate(self.messages)}
         self._known: dict[int, int] = {}
         self._ids = np.zeros(0, dtype=np.int64)  # the ids of _known, sorted
         self._table = np.zeros(0, dtype=np.int64)  # their message indices
-        n = len(engine.store.values)
+        n = engine.input_width
         self.values = np.full(n, np.nan)  # the store after the frames so far
         self.times = np.full(n, -np.inf)
         self.counters = np.zeros(len(_COUNTERS), dtype=np.int64)
         self.seen = [0] * len(self.messages)
+        self.lengths = np.array([d.length for d in self.messages] + [0], dtype=np.int64)
+        self.is_fd = np.array([d.fd for d in self.messages] + [False], dtype=np.bool_)
+        #: the tick rule's anchor: its message, and its signal if multiplexed
+        anchor = engine.anchor_message
+        self.anchor_m = -1 if anchor is None else self._index[id(anchor)]
+        self.anchor_sig = None
+        if anchor is not None:
+            sig = next(s for i, s in anchor.targets if i == engine.anchor_index)
+            self.anchor_sig = sig if sig.mux else None
         #: ``can.resample = "linear"``: per input, what the resampler carries between chunks
         self.delay = engine.resample_delay
         self.resampled: list[BlockState] | None = None
-        self.interpolated: list[bool] = []
-        if engine.resampler is not None:
+        self.interpolated: list[bool] = engine.interpolated or []
+        if engine.interpolated is not None:
             self.resampled = [BlockState() for _ in range(n)]
-            self.interpolated = list(engine.resampler.interpolated)
+
+    def classify(
+        self, chunk: Chunk
+    ) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+        """Per frame: its message (-1: no input), whether the decoder refuses it whole (a
+        CAN FD frame of a classic message or the reverse, too short), whether it writes
+        the tick rule's anchor, and whether it is CAN FD against its message."""
+        msg = self._message_of(chunk)
+        mismatch = (msg >= 0) & (chunk.fd != self.is_fd[msg])
+        short = (msg >= 0) & ~mismatch & (chunk.dlen < self.lengths[msg])
+        skip = short | mismatch
+        anchor = (msg == self.anchor_m) & ~skip & (msg >= 0)
+        if self.anchor_sig is not None and anchor.any():
+            rows = np.flatnonzero(anchor)
+            anchor[rows] = selected(self.anchor_sig, chunk.payload[rows])
+        return msg, skip, anchor, mismatch
 
     def _message_of(self, chunk: Chunk) -> NDArray[np.int64]:
         """Index into :attr:`messages` of each frame; -1 for unknown ids.
@@ -198,13 +131,14 @@ class _Filler:
         """The message a frame key decodes as (its index), or -1; cached per key."""
         m = self._known.get(key)
         if m is None:
-            dec = self.decoder.lookup(key & ~EFF_FLAG, bool(key & EFF_FLAG))
+            dec = self.engine.lookup(key & ~EFF_FLAG, bool(key & EFF_FLAG))
             m = self._known[key] = -1 if dec is None else self._index[id(dec)]
         return m
 
     def fill(
         self,
         chunk: Chunk,
+        kinds: tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]],
         bounds: NDArray[np.int64],
         ticks: NDArray[np.float64] | None = None,
         *,
@@ -212,21 +146,18 @@ class _Filler:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64] | None]:
         """Per tick (row): the store's values, its times, and the decoder's counters.
 
-        Resampling (``can.resample = "linear"``) needs the ticks' times: the store is
-        then each input as of ``tick - delay`` (:func:`apest.core.resample.resample_block`).
+        ``kinds`` is :meth:`classify` of the chunk, ``bounds`` per tick the number of
+        the chunk's frames applied before it (the tick rule's). Resampling
+        (``can.resample = "linear"``) needs the ticks' times: the store is then each
+        input as of ``tick - delay`` (:func:`apest.core.resample.resample_block`).
 
         Values and times come as (ticks x inputs) views of column-major arrays: the
         core reads them an input at a time. Without ``per_tick_counters`` only the
         running totals are kept (the bulk core does not publish the status frame).
         """
         n = len(chunk)
-        msg = self._message_of(chunk)
-        lengths = np.array([d.length for d in self.messages] + [0], dtype=np.int64)
-        is_fd = np.array([d.fd for d in self.messages] + [False], dtype=np.bool_)
-        # the decoder's order: unknown id, then CAN FD against classic, then too short
-        mismatch = (msg >= 0) & (chunk.fd != is_fd[msg])
-        short = (msg >= 0) & ~mismatch & (chunk.dlen < lengths[msg])
-        skip = short | mismatch
+        msg, skip, _anchor, mismatch = kinds
+        short = skip & ~mismatch
         flags = np.zeros((n, len(_COUNTERS)), dtype=np.int64) if per_tick_counters else None
         totals = np.zeros(len(_COUNTERS), dtype=np.int64)
         totals[1] = np.count_nonzero(msg < 0)
@@ -316,20 +247,15 @@ class _Filler:
 
     def finish(self, engine: Engine) -> None:
         """Leave the store, counters and seen-counts as the streaming replay would."""
-        engine.store.values[:] = self.values.tolist()
-        engine.store.times[:] = self.times.tolist()
-        self.set_counters(self.counters.tolist())
+        engine.set_inputs(self.values.tolist(), self.times.tolist())
+        engine.set_decode_counts(self.counters.tolist())
         for m, dec in enumerate(self.messages):
-            self.decoder.seen[dec.name] += self.seen[m]
-        if self.resampled is not None and engine.resampler is not None:
+            engine.add_seen(dec.name, self.seen[m])
+        if self.resampled is not None:
             for col, st in enumerate(self.resampled):
-                engine.resampler.set_state(
+                engine.set_resampled(
                     col, st.held_t, st.held_v, st.pending_t.tolist(), st.pending_v.tolist()
                 )
-
-    def set_counters(self, row: list[int]) -> None:
-        c = self.decoder.counters
-        c.decoded, c.unknown_id, c.short_dlc, c.out_of_range, c.missing_values, c.fd_mismatch = row
 
 
 def _batched(path: Path, fmt: str, size: int) -> Iterator[Chunk]:
@@ -373,9 +299,9 @@ def engine_supported(engine: Engine) -> bool:
     """True if the array rules take every input signal the engine decodes (classic frames;
     a CAN FD message longer than 8 bytes needs the streaming replay), and, when inputs are
     resampled, the core runs blocks of ticks (it would refill the store tick by tick)."""
-    if engine.resampler is not None and not engine.estimator.bulk_ok:
+    if engine.interpolated is not None and not engine.bulk_ok:
         return False
-    return all(d.length <= 8 and supported(s) for d in _decoders(engine) for _, s in d.targets)
+    return all(d.length <= 8 and supported(s) for d in engine.input_messages for _, s in d.targets)
 
 
 @dataclass
@@ -399,31 +325,37 @@ def replay_with(
     chunk_bytes: int = CHUNK_BYTES,
     fmt: str = "auto",
     on_event: Callable[[EventResult], None] | None = None,
+    until: float | None = None,
 ) -> FastRun:
-    """Replay a log through a given engine (fresh, or with a restored learned state)."""
+    """Replay a log through a given engine (fresh, or with a restored learned state);
+    ``until``: see :meth:`Engine.finish`."""
     path = log_file(path)
     if not engine_supported(engine):  # the same result, frame by frame
         t0 = time.perf_counter()
         res, span = replay_with_engine(
-            engine, path, out_log=out_log, progress=progress, fmt=fmt, on_event=on_event
+            engine,
+            path,
+            out_log=out_log,
+            progress=progress,
+            fmt=fmt,
+            on_event=on_event,
+            until=until,
         )
         return FastRun(res, engine, span, {"streaming": time.perf_counter() - t0})
     config = engine.config
-    dt = config.estimator.dt
-    sched = _Schedule(dt, math.ceil(config.estimator.stale_after_s / dt) + 1)
+    rule = engine.rule
     filler = _Filler(engine)
     result = ReplayResult(report={})
     source, size = chunks_of(path, fmt, chunk_bytes)
     out: TextIO | None = open(out_log, "w", encoding="ascii") if out_log else None  # noqa: SIM115
-    channel = config.can.channel
+    sink = TickSink(result, out, config.can.channel, on_event)
     bar = Progress(size, enabled=None if progress else False)
     t0 = time.perf_counter()
-    store_values, store_times = engine.store.values, engine.store.times
-    set_counters = filler.set_counters
-    width, n_counters = len(store_values), len(_COUNTERS)
-    run_tick = tick_runner(engine, result, out, channel, on_event)
+    ticks0 = engine.core_ticks
+    set_inputs, set_counters = engine.set_inputs, engine.set_decode_counts
+    width, n_counters = engine.input_width, len(_COUNTERS)
     # blocks of ticks at once (Estimator.tick_many), where the core supports it
-    bulk = engine.estimator.bulk_ok
+    bulk = engine.bulk_ok
 
     def run_block(
         at: NDArray[np.float64],
@@ -435,21 +367,37 @@ def replay_with(
         if out is not None and counts is not None:
 
             def at_row(i: int) -> None:
-                store_values[:] = vals[i].tolist()
-                store_times[:] = times[i].tolist()
+                set_inputs(vals[i].tolist(), times[i].tolist())
                 set_counters(counts[i].tolist())
 
         found, published, frames = engine.tick_many(at, vals, times, at_row)
         result.published += published
         for _, evs in found:
-            result.events.extend(evs)
-            if on_event is not None:
-                for e in evs:
-                    on_event(e)
-        if out is not None:
-            for i, row in frames:
-                stamp = float(at[i])
-                out.writelines(format_line(stamp, channel, c, d) + "\n" for c, d in row)
+            sink.events(evs)
+        for i, row in frames:
+            sink.write(float(at[i]), row)
+
+    def run_ticks(
+        at: NDArray[np.float64],
+        vals: NDArray[np.float64],
+        times: NDArray[np.float64],
+        counts: NDArray[np.int64] | None,
+    ) -> None:
+        if bulk:
+            run_block(at, vals, times, counts)
+            return
+        assert counts is not None
+        # flat lists sliced per tick: a list per row would be as many GC-tracked
+        # objects, and the collections they trigger cost more than the fill
+        flat_v, flat_t = vals.ravel().tolist(), times.ravel().tolist()
+        flat_c = counts.ravel().tolist()
+        for i, tick_t in enumerate(at.tolist()):
+            o = i * width
+            set_inputs(flat_v[o : o + width], flat_t[o : o + width])
+            set_counters(flat_c[i * n_counters : (i + 1) * n_counters])
+            evs, frames = engine.tick(tick_t)
+            sink.events(evs)
+            sink.frames(tick_t, frames)
 
     clock = time.perf_counter
     spent = {"parse": 0.0, "decode_fill": 0.0, "ticks": 0.0}
@@ -473,36 +421,44 @@ def replay_with(
             result.frames += len(chunk)
             if len(chunk):
                 lo, hi = min(lo, float(chunk.t.min())), max(hi, float(chunk.t.max()))
-            ticks, bounds = sched.ticks_of(chunk.t)
+            kinds = filler.classify(chunk)
+            # the tick rule over the input frames (the others do not move it)
+            inputs = np.flatnonzero(kinds[0] >= 0)
+            ticks, at = rule.block(chunk.t[inputs], kinds[2][inputs])
+            bounds = inputs[at]
             per_tick = out is not None or not bulk  # the status frame reads the counters
-            vals, times, counts = filler.fill(chunk, bounds, ticks, per_tick_counters=per_tick)
             c2 = clock()
             spent["decode_fill"] += c2 - c1
-            if bulk:
-                run_block(ticks, vals, times, counts)
-            else:
-                assert counts is not None
-                # flat lists sliced per tick: a list per row would be as many GC-tracked
-                # objects, and the collections they trigger cost more than the fill
-                flat_v, flat_t = vals.ravel().tolist(), times.ravel().tolist()
-                flat_c = counts.ravel().tolist()
-                for i, at in enumerate(ticks.tolist()):
-                    o = i * width
-                    store_values[:] = flat_v[o : o + width]
-                    store_times[:] = flat_t[o : o + width]
-                    set_counters(flat_c[i * n_counters : (i + 1) * n_counters])
-                    run_tick(at)
-            spent["ticks"] += clock() - c2
+            # a clock step back makes the ticks fall: each piece between is filled on its
+            # own (the resampler places samples among ticks in time order)
+            cuts = np.flatnonzero(ticks[1:] < ticks[:-1]) + 1
+            edges = [0, *cuts.tolist(), len(ticks)]
+            for ka, kb in itertools.pairwise(edges):
+                fa = 0 if ka == 0 else int(bounds[ka])
+                fb = len(chunk) if kb == len(ticks) else int(bounds[kb])
+                part = chunk if (fa, fb) == (0, len(chunk)) else chunk.part(fa, fb)
+                kind = kinds if part is chunk else tuple(k[fa:fb] for k in kinds)
+                c3 = clock()
+                vals, times, counts = filler.fill(
+                    part,
+                    kind,  # type: ignore[arg-type]
+                    bounds[ka:kb] - fa,
+                    ticks[ka:kb],
+                    per_tick_counters=per_tick,
+                )
+                c4 = clock()
+                spent["decode_fill"] += c4 - c3
+                run_ticks(ticks[ka:kb], vals, times, counts)
+                spent["ticks"] += clock() - c4
             done += chunk_bytes
             bar.update(done)
         filler.finish(engine)
-        if (last := sched.last_tick()) is not None:
-            run_tick(last)
+        sink.take(engine.finish(until))
     finally:
         bar.close()
         if out is not None:
             out.close()
-    finish_result(result, path, config, engine, sched.k, t0)
+    finish_result(result, path, config, engine, engine.core_ticks - ticks0, t0)
     span = (lo, hi) if result.frames else None
     return FastRun(result, engine, span, spent)
 

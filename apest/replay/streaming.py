@@ -1,8 +1,9 @@
 """The streaming replay: a log read frame by frame through the engine, as the daemon runs.
 
 Every reader of :mod:`apest.io.logformats` feeds it, one :class:`~apest.io.frames.Frame`
-or :class:`~apest.io.logformats.BadLine` at a time, and the ticks fall by
-:mod:`apest.replay.ticks`' rules. It is the reference the bulk replay
+or :class:`~apest.io.logformats.BadLine` at a time, into :meth:`Engine.feed`, as
+the live daemon feeds the frames it receives: the ticks fall by the tick rule
+(:mod:`apest.tickrule`), on the log's own stamps. It is the reference the bulk replay
 (:mod:`apest.replay.bulk`) is checked against, and the path for ``--strict`` and
 for plots that need every tick's samples.
 """
@@ -21,7 +22,7 @@ from apest.engine import Engine
 from apest.io.logformats import BadLine, iter_log
 from apest.replay.progress import Progress
 from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, finish_result
-from apest.replay.ticks import TickClock, tick_runner
+from apest.replay.ticks import TickSink
 
 
 class StrictError(Exception):
@@ -32,7 +33,7 @@ class _Trace:
     """Per-tick aligned samples for plots (only when asked for: it costs memory)."""
 
     def __init__(self, engine: Engine) -> None:
-        self.wheels = engine.estimator.wheels
+        self.wheels = engine.wheels
         self.t: list[float] = []
         self.cols: dict[str, dict[str, list[float]]] = {
             w.name: {"accel": [], "pressure": [], "ref_mean": [], "ref_std": []}
@@ -118,24 +119,24 @@ def replay_with_engine(
     strict: bool = False,
     fmt: str = "auto",
     on_event: Callable[[EventResult], None] | None = None,
+    until: float | None = None,
 ) -> tuple[ReplayResult, tuple[float, float] | None]:
     """:func:`replay_log` through a given engine; also the log's earliest and latest
-    frame time (None: no frames), as the bulk replay's :class:`~apest.replay.bulk.FastRun`."""
+    frame time (None: no frames), as the bulk replay's :class:`~apest.replay.bulk.FastRun`.
+    ``until``: see :meth:`Engine.finish`."""
     path = log_file(path)
     config = engine.config
-    dt = config.estimator.dt
-    stale_ticks = math.ceil(config.estimator.stale_after_s / dt) + 1
     result = ReplayResult(report={})
     tracer = _Trace(engine) if trace else None
     out: TextIO | None = open(out_log, "w", encoding="ascii") if out_log else None  # noqa: SIM115
-    channel = config.can.channel
     bar = Progress(_estimate_lines(path), unit=" lines", enabled=None if progress else False)
     t0 = time.perf_counter()
-    clock = TickClock(dt, stale_ticks)
-    on_frame = engine.on_frame
-    run_tick = tick_runner(
-        engine, result, out, channel, on_event, None if tracer is None else tracer.sample
+    ticks0 = engine.core_ticks
+    feed = engine.feed
+    sink = TickSink(
+        result, out, config.can.channel, on_event, None if tracer is None else tracer.sample
     )
+    take = sink.take
     lo, hi = math.inf, -math.inf
 
     try:
@@ -152,21 +153,20 @@ def replay_with_engine(
                 if len(result.bad_lines) < MAX_BAD_LINES_KEPT:
                     result.bad_lines.append(item)
                 continue
-            t, can_id, data = item.t, item.can_id, item.data  # type: ignore[union-attr]
-            for at in clock.ticks_before(t):
-                run_tick(at)
-            on_frame(can_id, data, t, item.extended, item.fd)  # type: ignore[union-attr]
+            t = item.t  # type: ignore[union-attr]
+            ticks = feed(item.can_id, item.data, t, item.extended, item.fd)  # type: ignore[union-attr]
+            if ticks:
+                take(ticks)
             result.frames += 1
             lo, hi = min(lo, t), max(hi, t)
             if not n_items & 0x3FFF:
                 bar.update(n_items)
-        if (last := clock.last_tick()) is not None:
-            run_tick(last)
+        take(engine.finish(until))
     finally:
         bar.close()
         if out is not None:
             out.close()
-    finish_result(result, path, config, engine, clock.k, t0)
+    finish_result(result, path, config, engine, engine.core_ticks - ticks0, t0)
     if tracer is not None:
         result.trace = tracer.arrays()
     return result, ((lo, hi) if result.frames else None)
