@@ -16,7 +16,6 @@ is added. RSS over a simulated 24 h is measured by ``bench/long_replay.py``.
 from __future__ import annotations
 
 import array
-import math
 import types
 from collections import deque
 from collections.abc import Generator, Iterator
@@ -24,19 +23,18 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import can
 import numpy as np
 import pytest
 import synthlog
 
 from apest.config import load_config
-from apest.daemon.clock import Durations
+from apest.daemon.clock import Clock, Durations
 from apest.daemon.inbox import Inbox
 from apest.daemon.report import Reporter
+from apest.daemon.ticker import Ticker
 from apest.engine import Engine
 from apest.io.frames import Frame
 from apest.io.logformats import iter_log
-from apest.replay.ticks import TickClock
 from apest.sim.output import write_outputs
 
 #: sizes that may grow between N and 3 N passes, up to a stated cap (path -> cap)
@@ -244,44 +242,37 @@ class _Quiet:
 
 @dataclass
 class Rig:
-    """The engine fed as the daemon feeds it, with the daemon pieces that need no bus."""
+    """The engine fed as the daemon feeds it (its ticker, inbox and reporter), on a
+    clock that follows the frames' stamps."""
 
     engine: Engine
-    clock: TickClock
+    ticker: Ticker
     inbox: Inbox
     reporter: Reporter
     durations: Durations
-    now: list[float]  # the inbox's clock: the frame being received
+    now: list[float]  # the clock: the frame being received
     events: int = 0
 
     def feed(self, frames: Iterator[Frame]) -> None:
-        eng, inbox, clock, now = self.engine, self.inbox, self.clock, self.now
+        eng, inbox, ticker, now = self.engine, self.inbox, self.ticker, self.now
+        cycles = 0
         for f in frames:
-            ticks = clock.ticks_before(f.t)
-            for at in ticks:
-                for arrived, can_id, data, ext, fd in inbox.drain():
-                    eng.on_frame(can_id, data, arrived, ext, fd)
-                evs, _out = eng.tick(at)
-                self.events += len(evs)
-                self.reporter.events(eng, evs)
+            if f.t - now[0] >= 0.005:  # the daemon's cycle runs a few times a bus cycle
+                cycle = ticker.cycle()
+                self.events += len(cycle.events)
+                self.reporter.events(eng, cycle.events)
                 self.durations.add(1e-4)
-                if clock.k % 100 == 0:
-                    self.reporter.inputs(eng, at)
+                cycles += 1
+                if cycles % 100 == 0:
+                    self.reporter.inputs(eng, now[0])
             now[0] = f.t
-            inbox.on_message_received(
-                can.Message(
-                    timestamp=f.t,
-                    arbitration_id=f.can_id,
-                    data=f.data,
-                    is_extended_id=f.extended,
-                    is_fd=f.fd,
-                )
-            )
+            inbox.put(f.t, f.can_id, f.data, f.extended, f.fd)
 
     def sizes(self) -> dict[str, int]:
         return container_sizes(
             {
                 "engine": self.engine,
+                "ticker": self.ticker,
                 "inbox": self.inbox,
                 "reporter": self.reporter,
                 "durations": self.durations,
@@ -291,11 +282,18 @@ class Rig:
 
 def _rig(profile: str) -> Rig:
     engine = Engine(load_config(profile=profile))
-    dt = engine.config.estimator.dt
-    clock = TickClock(dt, math.ceil(engine.config.estimator.stale_after_s / dt) + 1)
     now = [0.0]
-    inbox = Inbox(lambda: now[0], wall=lambda: now[0])
-    return Rig(engine, clock, inbox, Reporter(_Quiet()), Durations(), now)
+    inbox = Inbox(wall=lambda: now[0])
+    clock = Clock(wall=lambda: now[0], monotonic=lambda: now[0])
+    ticker = Ticker(
+        engine,
+        inbox,
+        clock,
+        own_ids=frozenset(engine.encoder.output_ids),
+        on_foreign=lambda _i, _t: None,
+        log=_Quiet(),
+    )
+    return Rig(engine, ticker, inbox, Reporter(_Quiet()), Durations(), now)
 
 
 @pytest.mark.parametrize(
@@ -313,10 +311,11 @@ def test_no_buffer_grows_with_the_drive(
     after_3n, events_3n = rig.sizes(), rig.events
     # the drive did something to remember: events ended, and as many again per pass
     assert events_n > 0 and events_3n >= 2 * events_n
-    assert rig.engine.estimator.ticks > 3 * n * drive.length_s * 99  # every pass ticked
+    # every pass ticked: once per wheel-speed frame (the parked minutes idle)
+    assert rig.engine.core_ticks > 3 * n * (drive.length_s - 1) * 99
     assert any(w.filter.count > 0 for w in rig.engine.estimator.wheels)
     # the walker reached the pieces (a walker that saw nothing would pass anything)
-    for piece in ("engine.estimator", "engine.decoder", "engine.store", "inbox._frames"):
+    for piece in ("engine.estimator", "engine.decoder", "engine._store", "inbox._frames"):
         assert any(p.startswith(piece) for p in after_3n), piece
     assert len(after_3n) > 50
     assert grown(after_n, after_3n) == {}

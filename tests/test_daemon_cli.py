@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -48,6 +49,35 @@ def json_lines(text: str) -> list[dict[str, object]]:
     return [json.loads(line) for line in text.splitlines() if line.startswith("{")]
 
 
+class Lines:
+    """A process's stderr, read line by line on a thread, so a test can wait for an event."""
+
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.lines: list[str] = []
+        self._cv = threading.Condition()
+        self._thread = threading.Thread(target=self._read, args=(proc,), daemon=True)
+        self._thread.start()
+
+    def _read(self, proc: subprocess.Popen[str]) -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            with self._cv:
+                self.lines.append(line)
+                self._cv.notify_all()
+
+    def wait_for(self, event: str, timeout: float = 60.0) -> None:
+        """Until a JSON line with this event has come (a generous timeout, not a timing)."""
+        with self._cv:
+            ok = self._cv.wait_for(
+                lambda: any(f'"event": "{event}"' in x for x in self.lines), timeout
+            )
+        assert ok, f"no {event} from apest; got {self.lines[-5:]}"
+
+    def text(self) -> str:
+        self._thread.join(60)
+        return "".join(self.lines)
+
+
 def test_sigterm_saves_state_and_exits_0_with_notify(tmp_path: Path) -> None:
     name = f"apest-cli-{uuid.uuid4().hex}"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -65,6 +95,7 @@ def test_sigterm_saves_state_and_exits_0_with_notify(tmp_path: Path) -> None:
         str(tmp_path / "state"),
         env={"NOTIFY_SOCKET": "@" + name, "WATCHDOG_USEC": "400000", "WATCHDOG_PID": ""},
     )
+    lines = Lines(proc)
     try:
         ready = recv_until(sock, b"READY=1")
         # per wheel: state, estimate, count (no frames here, so the inputs are stale)
@@ -72,11 +103,13 @@ def test_sigterm_saves_state_and_exits_0_with_notify(tmp_path: Path) -> None:
         recv_until(sock, b"WATCHDOG=1")  # the tick loop pings
         recv_until(sock, b"WATCHDOG=1")
         proc.send_signal(signal.SIGUSR1)  # a health report now
+        lines.wait_for("health")
         proc.send_signal(signal.SIGHUP)  # reload the (unchanged) file
-        time.sleep(0.3)
+        lines.wait_for("config_reloaded")
         proc.send_signal(signal.SIGTERM)
         stopping = recv_until(sock, b"STOPPING=1")
-        _out, err = proc.communicate(timeout=60)
+        proc.wait(timeout=60)
+        err = lines.text()
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -90,7 +123,8 @@ def test_sigterm_saves_state_and_exits_0_with_notify(tmp_path: Path) -> None:
     assert "config_reloaded" in names
     (health,) = [e for e in events if e["event"] == "health"]
     assert health["ticks"] > 0 and health["tick_ms_p99"] >= health["tick_ms_p50"] > 0
-    assert health["frames"]["received"] == 0 and health["core_ticks"] > 0
+    # no frames: the core never ticked (it ticks on wheel-speed frames), the loop did
+    assert health["frames"]["received"] == 0 and health["core_ticks"] == 0
     assert names[-2:] == ["stopping", "state_saved"]
     assert events[-2]["reason"] == "SIGTERM"
     doc = json.loads((tmp_path / "state" / "state.json").read_text())

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import threading
 from pathlib import Path
 from typing import Any
@@ -104,13 +106,13 @@ def test_reload_applies_publishing_changes_and_keeps_the_state(tmp_path: Path) -
     write_state(tmp_path / "st", fingerprint(load_config(conf)))
     with running_daemon(tmp_path / "st", config=load_config(conf), config_path=conf) as run:
         d = run.daemon
-        learned = d.engine.estimator
+        learned = d.engine
         conf.write_text("[output]\nestimate_rate_hz = 2\n")
         d.request_reload()
         wait_for(lambda: "config_reloaded" in run.log.names(), what="reload")
         assert d.config.output.estimate_rate_hz == 2
-        assert d.engine.estimator is learned  # learned state and windows carried over
-        assert d.engine.estimator.wheels[0].filter.count == 9
+        assert d.engine is learned  # learned state, windows and counters carried over
+        assert d.engine.wheels[0].filter.count == 9
         conf.write_text("[estimator.filter]\nkd = 0.5\n")
         d.request_reload()
         wait_for(lambda: "reload_refused" in run.log.names(), what="refusal")
@@ -127,17 +129,21 @@ def test_reload_applies_publishing_changes_and_keeps_the_state(tmp_path: Path) -
 
 
 class FlakyBus(can.BusABC):  # type: ignore[misc]
-    """A virtual bus whose send fails while ``failing`` is set."""
+    """A virtual bus whose send fails with ``code`` while ``failing`` is set."""
 
-    def __init__(self, channel: str, failing: threading.Event, **kw: Any) -> None:
+    def __init__(
+        self, channel: str, failing: threading.Event, code: int = 105, **kw: Any
+    ) -> None:
         self._inner = can.Bus(interface="virtual", channel=channel, **kw)
         self._failing = failing
+        self._code = code
         self.channel_info = f"flaky {channel}"
         super().__init__(channel=channel, **kw)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._failing.is_set():
-            raise can.CanOperationError("Transmit buffer full [Error Code 105]", 105)
+            text = os.strerror(self._code)
+            raise can.CanOperationError(f"{text} [Error Code {self._code}]", self._code)
         self._inner.send(msg, timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -148,13 +154,17 @@ class FlakyBus(can.BusABC):  # type: ignore[misc]
         super().shutdown()
 
 
+@pytest.mark.parametrize(
+    ("code", "reopens"),
+    [(errno.EIO, True), (errno.ENOBUFS, False)],  # a full transmit queue keeps its socket
+)
 def test_send_faults_are_counted_retried_and_keep_the_estimates(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, code: int, reopens: bool
 ) -> None:
-    from apest.daemon import service
+    from apest.daemon import guard
     from apest.daemon.state import fingerprint
 
-    monkeypatch.setattr(service, "BUS_RECOVERED_AFTER_S", 1.0)
+    monkeypatch.setattr(guard, "BUS_RECOVERED_AFTER_S", 1.0)
 
     write_state(tmp_path, fingerprint(load_config()))
     failing = threading.Event()
@@ -162,7 +172,7 @@ def test_send_faults_are_counted_retried_and_keep_the_estimates(
 
     def factory(filters: list[dict[str, Any]]) -> can.BusABC:
         opened.append("open")
-        return FlakyBus(run_channel[0], failing, can_filters=filters)
+        return FlakyBus(run_channel[0], failing, code, can_filters=filters)
 
     run_channel = ["apest-flaky-" + tmp_path.name]
     with running_daemon(tmp_path, channel=run_channel[0], bus_factory=factory) as run:
@@ -179,14 +189,15 @@ def test_send_faults_are_counted_retried_and_keep_the_estimates(
             rec.close()
     errors = run.log.events("bus_error")
     # one line for the outage (a line a minute if it lasted), every fault counted
-    assert len(errors) == 1 and errors[0]["op"] == "send" and "105" in errors[0]["error"]
+    assert len(errors) == 1 and errors[0]["op"] == "send" and str(code) in errors[0]["error"]
     assert run.daemon.engine.bus_errors >= 4
-    faults = list(run.daemon.recent_faults)
+    faults = list(run.daemon.guard.recent_faults)
     retries = [f.retry_in_s for f in faults[:3]]
     assert retries == sorted(retries) and retries[0] < retries[-1]  # exponential backoff
-    assert len(opened) >= 2  # repeated send failures reopened the bus
+    # repeated send failures reopen the bus, unless the socket is still good
+    assert (len(opened) >= 2) is reopens, opened
     (recovered,) = run.log.events("bus_recovered")
-    assert recovered["faults"] == len(faults) and recovered["reopened"] >= 1
+    assert recovered["faults"] == len(faults) and (recovered["reopened"] >= 1) is reopens
     est = decode_estimates(rec.snapshot())["FL"]
     assert est[-1]["ObservationCount"] == 9  # learned estimates kept
     assert est[-1]["ApplicationPressure"] == pytest.approx(0.5)
@@ -208,9 +219,9 @@ def test_receive_fault_reopens_the_bus(tmp_path: Path) -> None:
             self._inner.send(msg, timeout)
 
         def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-            if not self.failed and len(attempts) == 1:
+            if not self.failed and len(attempts) == 1:  # the interface went away
                 self.failed = True
-                raise can.CanOperationError("Network is down [Error Code 100]", 100)
+                raise can.CanOperationError("No such device [Error Code 19]", errno.ENODEV)
             return self._inner.recv(timeout), False
 
         def shutdown(self) -> None:
@@ -225,7 +236,7 @@ def test_receive_fault_reopens_the_bus(tmp_path: Path) -> None:
 
     with running_daemon(tmp_path, channel=channel, bus_factory=factory) as run:
         wait_for(lambda: len(attempts) >= 3 and run.daemon.link.is_open, what="reopened")
-    ops = [f.op for f in run.daemon.recent_faults]
+    ops = [f.op for f in run.daemon.guard.recent_faults]
     assert ops[:2] == ["receive", "open"]
     assert [e["op"] for e in run.log.events("bus_error")] == ["receive"]  # one per outage
     assert run.daemon.engine.bus_errors >= 2
@@ -243,7 +254,7 @@ def test_bus_down_at_start_retries_until_ready(tmp_path: Path) -> None:
 
     with running_daemon(tmp_path, channel=channel, bus_factory=factory) as run:
         assert run.daemon.ready.is_set()
-    assert [f.op for f in run.daemon.recent_faults] == ["open", "open"]
+    assert [f.op for f in run.daemon.guard.recent_faults] == ["open", "open"]
     assert [e["op"] for e in run.log.events("bus_error")] == ["open"]
 
 
@@ -263,23 +274,100 @@ def test_unusable_state_dir_is_refused(tmp_path: Path) -> None:
         Daemon(DaemonOptions(interface="virtual", state_dir=str(blocker / "sub")))
 
 
-# -- one core sample per bus cycle ---------------------------------------------------
+# -- the daemon's cycle runs the tick rule on the frames' stamps ----------------------
 
 
-def test_core_ticks_once_per_wheel_speed_frame(tmp_path: Path) -> None:
-    from apest.daemon.clock import TickScheduler
+class FakeClock:
+    """The daemon's two clocks, set by the test."""
 
-    d = Daemon(DaemonOptions(interface="virtual", state_dir=str(tmp_path)), config=load_config())
-    sched = TickScheduler(0.01, 100.0)
-    speeds = can.Message(arbitration_id=0x18FF100B, data=bytes(8), is_extended_id=True)
-    now = iter([100.001, 100.011])
-    d.inbox._now = lambda: next(now)  # arrival stamps of two bus cycles
-    d.inbox.on_message_received(speeds)
-    d.inbox.on_message_received(speeds)
-    est = d.engine.estimator
-    d._tick(100.013, sched)  # a late tick finds both cycles queued
-    assert est.ticks == 2 and d.catchup_ticks == 1
-    d._tick(100.023, sched)  # the next frame is merely late: no duplicate sample
-    assert est.ticks == 2 and d.waited_ticks == 1
-    d._tick(100.033, sched)  # frames stopped: the clock ticks the core
-    assert est.ticks == 3
+    def __init__(self, wall: float) -> None:
+        self.t = wall
+        self.mono = 0.0
+
+    def wall(self) -> float:
+        return self.t
+
+    def monotonic(self) -> float:
+        return self.mono
+
+
+def _daemon(tmp_path: Path, clock: FakeClock) -> Daemon:
+    from apest.daemon.clock import Clock
+
+    return Daemon(
+        DaemonOptions(interface="virtual", state_dir=str(tmp_path)),
+        config=load_config(),
+        clock=Clock(clock.wall, clock.monotonic),
+    )
+
+
+SPEEDS, PRESSURES = 0x18FF100B, 0x18FF110B
+
+
+def test_core_ticks_once_per_wheel_speed_frame_whenever_the_daemon_reads(tmp_path: Path) -> None:
+    """The cycle feeds the frames with their own stamps: read late (both bus cycles
+    queued) or on time, the core ticks once per wheel-speed frame at its stamp + 2 ms;
+    when the frames stop, the daemon's clock runs what is owed once the grace passed."""
+    clock = FakeClock(100.0)
+    d = _daemon(tmp_path, clock)
+    ticker, est = d.ticker, d.engine.estimator
+    for k in range(2):  # two bus cycles, read only now (a stall)
+        d.inbox.put(100.0 + 0.01 * k, SPEEDS, bytes(8), True, False)
+        d.inbox.put(100.0005 + 0.01 * k, PRESSURES, bytes(8), True, False)
+    clock.t = 100.013
+    assert ticker.cycle().ticks == 1 and est.ticks == 1  # the second frame closed the first
+    assert d.engine.rule.last_tick == 100.002
+    clock.t = 100.03  # frames stopped: nothing runs until the grace has passed
+    assert ticker.cycle().ticks == 0
+    clock.t = 100.012 + ticker.grace
+    assert ticker.cycle().ticks == 1 and d.engine.rule.last_tick == 100.012
+    d.inbox.put(100.005, PRESSURES, bytes(8), True, False)  # stamped before that tick
+    ticker.cycle()
+    assert d.engine.rule.late == 1 and ticker.grace == 2 * 0.05
+
+
+def test_a_reload_with_the_same_configuration_loses_nothing(tmp_path: Path) -> None:
+    """After 3 s of inputs, a reload with an unchanged configuration carries everything
+    over: no wheel goes stale, the reference windows and every counter stay."""
+    import synthlog
+
+    from apest.daemon.stamps import message_time
+
+    conf = tmp_path / "apest.toml"
+    conf.write_text("")
+    clock = FakeClock(0.0)
+    d = Daemon(
+        DaemonOptions(interface="virtual", state_dir=str(tmp_path), config_path=str(conf)),
+        clock=__import__("apest.daemon.clock", fromlist=["Clock"]).Clock(
+            clock.wall, clock.monotonic
+        ),
+    )
+    log = tmp_path / "drive.log"
+    synthlog.write(log, synthlog.Drive(events=1, quiet_s=3.0))
+    frames = [f for f in __import__("apest.io.logformats", fromlist=["iter_log"]).iter_log(log)]
+    t0 = frames[0].t
+    for f in frames:
+        if f.t - t0 > 3.0:
+            break
+        d.inbox.put(message_time(f.t), f.can_id, f.data, True, False)
+        clock.t = f.t
+        d.ticker.cycle()
+
+    def snapshot() -> Any:
+        e = d.engine
+        return (
+            [(w.stale, w.ref.count, w.filter.count, w.filter.estimate) for w in e.wheels],
+            e.counters(),
+            e.rule.ticks,
+            e.rule.pending(),
+        )
+
+    before = snapshot()
+    assert before[0][0][1] > 150 and not before[0][0][0], before  # windows filled, fresh
+    d.reload()
+    assert snapshot() == before
+    more = next(f for f in frames if f.t - t0 > 3.0)
+    d.inbox.put(message_time(more.t), more.can_id, more.data, True, False)
+    clock.t = more.t
+    d.ticker.cycle()
+    assert not any(w.stale for w in d.engine.wheels)

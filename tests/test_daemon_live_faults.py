@@ -23,9 +23,8 @@ from test_daemon_faults import LEARNED, write_state
 from test_daemon_support import Recorder, decode_estimates, running_daemon, wait_for
 
 from apest.config import load_config
-from apest.daemon import service
-from apest.daemon.clock import TickScheduler
-from apest.daemon.inject import InjectedFault, arm_fit_error, parse_faults
+from apest.daemon import guard
+from apest.daemon.inject import InjectedFault, fit_error_hook, parse_faults
 from apest.daemon.service import Daemon, DaemonError, DaemonOptions
 from apest.daemon.state import fingerprint
 
@@ -36,8 +35,8 @@ INPUT_IDS = (0x18FF100B, 0x18FF110B, 0x18FF120B, 0x18FF130B)
 def test_a_second_sender_on_an_output_id_is_yielded_to(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(service, "YIELD_HOLD_S", 0.5)
-    monkeypatch.setattr(service, "YIELD_JITTER_S", 0.0)
+    monkeypatch.setattr(guard, "YIELD_HOLD_S", 0.5)
+    monkeypatch.setattr(guard, "YIELD_JITTER_S", 0.0)
     write_state(tmp_path, fingerprint(load_config()))
     with running_daemon(tmp_path) as run:
         rec = Recorder(run.channel)
@@ -74,7 +73,7 @@ def test_a_second_sender_on_an_output_id_is_yielded_to(
     assert any(i == FL and d != bytes(8) for _t, i, d in after)
     (err,) = run.log.events("output_id_in_use")
     assert err["id"] == "0x18FF2080" and "second apest" in err["note"]
-    assert run.daemon.foreign_frames >= 2 and run.daemon.held_frames >= 1
+    assert run.daemon.guard.foreign_frames >= 2 and run.daemon.guard.held_frames >= 1
     est = decode_estimates(after)["FL"]
     assert est[-1]["ObservationCount"] == LEARNED["FL"]["count"]
 
@@ -143,7 +142,7 @@ def test_frames_that_are_not_data_are_counted_by_kind_and_never_decoded(
     assert health["frames"]["fd_frames"] == 1 and health["decode"]["short_dlc"] == 1
     assert health["tick_ms_p99"] >= health["tick_ms_p50"] >= 0
     # the wheel speed never became a sample
-    assert math.isnan(run.daemon.engine.store.values[run.daemon.engine.store.index["speed_FL"]])
+    assert math.isnan(run.daemon.engine.estimator.store.values[run.daemon.engine.estimator.store.index["speed_FL"]])
 
 
 def test_a_save_killed_midway_leaves_the_old_file_and_its_temporary_is_removed(
@@ -174,50 +173,33 @@ def test_fault_injection_is_parsed_and_a_bad_value_refused(tmp_path: Path) -> No
     assert json.loads(d.state.path.read_text())["wheels"]["FL"]["count"] == 9
 
 
-def test_arm_fit_error_raises_inside_the_nth_fit_only() -> None:
-    """The fault is raised where the fit is paused, so the core's guard around the
-    fit sees it as it would see a bug in the fit."""
+def test_the_fit_hook_raises_inside_the_nth_fit_only() -> None:
+    """The fault is raised where the fit is paused, inside the core's own guard, which
+    sees it as it would see a bug in the fit; without a guard it propagates."""
+    from apest.core.estimator import _guarded
 
-    def fit() -> Generator[None, None, list[str]]:
+    def fit() -> Generator[None, None, list[Any]]:
         yield
         yield
         return ["ok"]
 
-    def guarded() -> Generator[None, None, list[str]]:  # the core's guard, in small
-        try:
-            return (yield from fit())
-        except Exception as exc:
-            return ["failed", str(exc)]
-
-    class Est:
-        def __init__(self) -> None:
-            self._job: Any = None
-
-        def _launch(self) -> None:
-            self._job = guarded()
-
-    def run(job: Generator[None, None, list[str]]) -> list[str]:
+    def run(job: Generator[None, None, Any]) -> list[Any]:
         while True:
             try:
                 next(job)
             except StopIteration as done:
                 return list(done.value)
 
-    est = Est()
-    arm_fit_error(est, 2)
-    est._launch()
-    assert run(est._job) == ["ok"]
-    est._launch()
-    assert run(est._job) == ["failed", "injected fault in braking-event fit 2 (APEST_FAULT_INJECT)"]
-    est._launch()
-    assert run(est._job) == ["ok"]
-
-    unguarded = Est()  # nothing guards the fit: the fault propagates
-    unguarded._launch = lambda: setattr(unguarded, "_job", fit())  # type: ignore[method-assign]
-    arm_fit_error(unguarded, 1)
-    unguarded._launch()
+    hook = fit_error_hook(2)
+    assert run(hook(1, _guarded(fit, 4))) == ["ok"]
+    failed = run(hook(2, _guarded(fit, 4)))
+    assert len(failed) == 4 and {f.why for f in failed} == {"error"}
+    assert failed[0].detail.startswith(
+        "InjectedFault: injected fault in braking-event fit 2 (APEST_FAULT_INJECT)"
+    )
+    assert run(hook(3, _guarded(fit, 4))) == ["ok"]
     with pytest.raises(InjectedFault):
-        run(unguarded._job)
+        run(fit_error_hook(1)(1, fit()))  # nothing guards the fit: the fault propagates
 
 
 frame = st.tuples(
@@ -238,25 +220,22 @@ def test_no_burst_of_frames_crashes_a_tick_or_moves_a_learned_estimate(
 ) -> None:
     cfg = load_config()
     d = Daemon(DaemonOptions(interface="virtual", state_dir=str(tmp_path)), config=cfg)
-    d.engine.estimator.restore({w: dict(s) for w, s in LEARNED.items()})
-    sched = TickScheduler(0.01, 100.0)
-    t = iter(100.0 + 0.0001 * k for k in range(10_000))
-    d.inbox._now = lambda: next(t)
-    for k, burst in enumerate(ticks):
+    d.engine.restore({w: dict(s) for w, s in LEARNED.items()})
+    stamps = iter(100.0 + 0.0001 * k for k in range(10_000))
+    for burst in ticks:
         for can_id, data, kind in burst:
             ext = kind != "standard"
-            msg = can.Message(
-                arbitration_id=can_id if ext else can_id & 0x7FF,
-                is_extended_id=ext,
-                is_error_frame=kind == "error",
-                is_remote_frame=kind == "remote",
-                is_fd=kind == "fd",
-                data=data if kind == "fd" else data[:8],
-                check=False,
+            d.inbox.put(
+                next(stamps),
+                can_id if ext else can_id & 0x7FF,
+                data if kind == "fd" else data[:8],
+                ext,
+                kind == "fd",
+                error=kind == "error",
+                remote=kind == "remote",
             )
-            d.inbox.on_message_received(msg)
-        d._tick(100.01 + 0.01 * k, sched)
-    for w in d.engine.estimator.wheels:
+        d.ticker.cycle()
+    for w in d.engine.wheels:
         assert w.filter.count == LEARNED[w.name]["count"]
         assert w.filter.estimate == LEARNED[w.name]["estimate"]
 
@@ -265,14 +244,15 @@ def test_an_exception_in_a_fit_drops_its_events_and_the_daemon_goes_on(tmp_path:
     import synthlog
     from test_daemon_support import play, read_log
 
-    from apest.core import estimator
+    from apest.config import parse_config
 
-    if "fit_error" not in Path(estimator.__file__).read_text():
-        pytest.skip("the core's fit_error handling is not built yet (apest/core/estimator.py)")
     log = tmp_path / "drive.log"
-    synthlog.write(log, synthlog.Drive(events=2, quiet_s=4.0, noise_kmh=0.1))
+    synthlog.write(log, synthlog.Drive(events=3, quiet_s=4.0, noise_kmh=0.1))
     env = {"APEST_FAULT_INJECT": "fit_error=1"}
-    with running_daemon(tmp_path / "state", env=env) as run:
+    # a loaded machine's player stalls now and then: 0.5 s before an input is stale, so
+    # a stall does not reject the brakings this test needs (the VM tests do the same)
+    cfg = parse_config("[estimator]\nstale_after_s = 0.5\n")
+    with running_daemon(tmp_path / "state", env=env, config=cfg) as run:
         play(run.channel, read_log(log))
         wait_for(lambda: len(run.log.events("observation_accepted")) >= 1, timeout=60, what="more")
     rejected = run.log.events("event_rejected")
@@ -281,4 +261,4 @@ def test_an_exception_in_a_fit_drops_its_events_and_the_daemon_goes_on(tmp_path:
     (line, *_) = run.log.events("fit_error")  # the error line, with the traceback
     assert line["traceback"].startswith("InjectedFault: injected fault in braking-event fit 1")
     assert run.log.events("fault_injection_armed")[0]["faults"] == {"fit_error": 1.0}
-    assert run.daemon.engine.estimator.wheels[0].filter.count >= 1  # and it went on learning
+    assert run.daemon.engine.wheels[0].filter.count >= 1  # and it went on learning

@@ -1,12 +1,15 @@
-"""The daemon's parts on their own: schedule, notify protocol, state file, filters, inbox."""
+"""The daemon's parts on their own: notify protocol, state file, filters, inbox, bus link."""
 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
+import os
 import socket
 import uuid
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -15,54 +18,9 @@ from hypothesis import strategies as st
 
 from apest.config import load_config, parse_config
 from apest.daemon.bus import BusLink, input_filters, python_can_factory
-from apest.daemon.clock import TickScheduler
 from apest.daemon.inbox import Inbox
 from apest.daemon.notify import SystemdNotifier, socket_address, watchdog_interval
 from apest.daemon.state import StateFile, differing_parts, fingerprint, resolve_state_dir
-
-# -- schedule ------------------------------------------------------------------------
-
-
-def test_free_running_deadlines_do_not_drift() -> None:
-    s = TickScheduler(0.01, 1000.0)
-    t = 1000.0
-    for _ in range(100_000):
-        t = s.advance(t + 0.0003)  # each tick takes 0.3 ms
-    assert t == pytest.approx(1000.0 + 100_000 * 0.01, abs=1e-6)
-    assert s.overruns == 0
-
-
-def test_overrun_skips_missed_deadlines_without_a_burst() -> None:
-    s = TickScheduler(0.01, 0.0)
-    s.advance(0.001)
-    due = s.next
-    nxt = s.advance(due + 0.0351)  # a 35 ms stall
-    assert s.overruns == 1 and s.skipped == 3
-    assert nxt == pytest.approx(due + 0.04)
-    assert s.advance(nxt + 0.001) == pytest.approx(nxt + 0.01)  # back to one per period
-
-
-@given(
-    phase=st.floats(0.0, 0.00999),
-    jitter=st.lists(st.floats(-0.0005, 0.0005), min_size=50, max_size=50),
-)
-def test_phase_lock_settles_after_the_reference_frame(phase: float, jitter: list[float]) -> None:
-    s = TickScheduler(0.01, 0.0, lock_offset=0.002)
-    for k, j in enumerate(jitter):
-        s.anchor(k * 0.01 + phase + j)
-    lag = (s.origin - phase - 0.002) % 0.01
-    assert min(lag, 0.01 - lag) < 0.001
-
-
-def test_lock_is_released_when_the_reference_frames_stop() -> None:
-    s = TickScheduler(0.01, 0.0, lock_timeout=0.5)
-    s.anchor(0.003)
-    assert s.locked
-    origin = s.origin
-    for k in range(1, 100):
-        s.advance(k * 0.01)
-    assert not s.locked and s.origin == origin  # free-running on the last phase
-
 
 # -- sd_notify -----------------------------------------------------------------------
 
@@ -224,30 +182,41 @@ def test_filters_by_pgn_with_and_without_source() -> None:
     assert _passes(pdu1, 0x18EAFF22) and not _passes(pdu1, 0x18EB0B22)
 
 
-def test_inbox_uses_the_age_of_the_receive_stamp() -> None:
-    box = Inbox(lambda: 500.0, wall=lambda: 1000.0)
-    for stamp in (999.99, 900.0, 1000.5):  # 10 ms old, clock stepped back, ahead
+def test_inbox_keeps_the_receive_stamp_as_candump_writes_it() -> None:
+    """The frame's time is its own stamp in whole microseconds (never when it was read):
+    the value a candump of the bus gives back; a frame without one gets the clock's."""
+    box = Inbox(wall=lambda: 1000.0000004)
+    for stamp in (999.9900004, 900.0, 0.0):
         box.on_message_received(can.Message(arbitration_id=1, timestamp=stamp))
     got = [t for t, _i, _d, _e, _fd in box.drain()]
-    assert got == pytest.approx([499.99, 499.95, 500.0])
+    assert got == [float("999.990000"), 900.0, 1000.0]
 
 
-def test_inbox_stamps_queues_and_bounds() -> None:
-    clock = iter(range(100))
-    box = Inbox(lambda: float(next(clock)), maxlen=3)
+def test_inbox_queues_and_bounds() -> None:
+    box = Inbox(maxlen=3)
     for i in range(5):
-        box.on_message_received(can.Message(arbitration_id=i, data=bytes([i])))
+        box.on_message_received(can.Message(arbitration_id=i, data=bytes([i]), timestamp=i + 1))
     box.on_message_received(can.Message(arbitration_id=9, is_error_frame=True))
     got = box.drain()
-    assert [(t, i) for t, i, _d, _e, _fd in got] == [(2.0, 2), (3.0, 3), (4.0, 4)]
+    assert [(t, i) for t, i, _d, _e, _fd in got] == [(3.0, 2), (4.0, 3), (5.0, 4)]
     assert box.dropped == 2 and box.ignored == 1 and box.drain() == []
+
+
+@given(st.integers(0, 2**33), st.integers(0, 999_999))  # to the year 2242: N < 2**53
+def test_a_kernel_stamp_becomes_the_float_a_log_reader_parses(sec: int, usec: int) -> None:
+    from apest.daemon.stamps import log_time
+    from apest.io.frames import format_line, parse_line
+
+    t = log_time(sec, usec)
+    assert t == float(f"{sec}.{usec:06d}")
+    assert parse_line(format_line(t, "can0", 0x18FF100B, b"")).t == t
 
 
 def test_link_receives_in_batches_up_to_its_limit() -> None:
     """The tick thread reads what the bus holds, at most ``limit`` frames per call, in
     order, and the rest stays on the bus for the next tick."""
     channel = "apest-batch-" + uuid.uuid4().hex[:8]
-    box = Inbox(lambda: 1.0)
+    box = Inbox()
     link = BusLink(python_can_factory("virtual", channel), [], box)
     sender = can.Bus(interface="virtual", channel=channel)
     try:
@@ -263,7 +232,7 @@ def test_link_receives_in_batches_up_to_its_limit() -> None:
         link.close()
 
 
-def test_a_receive_error_on_the_tick_thread_closes_and_reopens_the_bus() -> None:
+def _failing_factory(code: int, opened: list[int]) -> Any:
     class Failing(can.BusABC):  # type: ignore[misc]
         def __init__(self) -> None:
             super().__init__(channel="failing")
@@ -272,22 +241,37 @@ def test_a_receive_error_on_the_tick_thread_closes_and_reopens_the_bus() -> None
             pass
 
         def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-            raise can.CanOperationError("Network is down [Error Code 100]", 100)
-
-    opened: list[int] = []
+            raise can.CanOperationError(f"{os.strerror(code)} [Error Code {code}]", code)
 
     def factory(_filters: list[dict[str, object]]) -> can.BusABC:
         opened.append(1)
         return Failing()
 
-    box = Inbox(lambda: 1.0)
-    link = BusLink(factory, [], box)
+    return factory
+
+
+def test_a_receive_error_on_the_tick_thread_closes_and_reopens_the_bus() -> None:
+    opened: list[int] = []
+    box = Inbox()
+    link = BusLink(_failing_factory(errno.ENODEV, opened), [], box)
     assert link.open(0.0) is None
     assert link.receive() == 0  # the error is queued, not raised
     (fault,) = link.poll(10.0)
-    assert fault.op == "receive" and "Network is down" in fault.error
+    assert fault.op == "receive" and "No such device" in fault.error
     assert not link.is_open and len(opened) == 1
     assert link.poll(10.0 + fault.retry_in_s) == [] and link.is_open and len(opened) == 2
+
+
+def test_an_interface_that_is_only_down_keeps_its_socket() -> None:
+    """ENETDOWN: the socket stays bound, as candump's does, so no frame is missed when
+    the link comes back (a reopen would lose what arrives before it)."""
+    opened: list[int] = []
+    link = BusLink(_failing_factory(errno.ENETDOWN, opened), [], Inbox())
+    assert link.open(0.0) is None
+    link.receive()
+    (fault,) = link.poll(10.0)
+    assert "Network is down" in fault.error
+    assert link.is_open and len(opened) == 1
 
 
 _FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -315,7 +299,7 @@ def test_socketcan_read_without_python_can_gives_what_python_can_gives(
     from apest.daemon import bus as busmod
 
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
-    box = Inbox(lambda: 7.0)
+    box = Inbox(wall=lambda: 7.0)
     link = BusLink(lambda _f: can.Bus(interface="virtual", channel=uuid.uuid4().hex), [], box)
     link.open(0.0)
     link._raw = b  # as raw_socket gives it for a socketcan bus

@@ -19,7 +19,7 @@ from typing import Any
 import cantools
 import pytest
 import synthlog
-from test_daemon_support import running_daemon, wait_for
+from test_daemon_support import play, running_daemon, wait_for
 
 import apest.core.estimator as estimator_module
 from apest.config import load_config, parse_config
@@ -147,6 +147,8 @@ def test_the_daemon_logs_the_fault_with_the_event_and_traceback(
             return events, frames
 
         engine.tick = tick  # type: ignore[method-assign]
+        speeds = bytes.fromhex("0050005000500050")  # wheel-speed frames: the core ticks
+        play(run.channel, [(0.01 * k, 0x18FF100B, speeds) for k in range(5)])
         wait_for(lambda: len(run.log.events("fit_error")) == len(failed), what="fit_error")
     logged = run.log.events("fit_error")
     assert [(e["wheel"], e["t"]) for e in logged] == [(e.wheel, round(e.t, 3)) for e in failed]

@@ -10,7 +10,7 @@ import time
 from types import FrameType
 from typing import Any
 
-from apest.cli.options import add_config
+from apest.cli.options import add_config, add_lock_offset, lock_offset_s
 from apest.cli.usage import UsageError
 
 
@@ -45,12 +45,7 @@ def register(sub: Any) -> None:
         help="auto: JSON lines unless stderr is a terminal",
     )
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
-    p.add_argument(
-        "--lock-offset-ms",
-        type=float,
-        default=2.0,
-        help="tick this long after the wheel-speed frame (default: 2.0)",
-    )
+    add_lock_offset(p)
     p.set_defaults(func=run_command)
 
 
@@ -99,7 +94,7 @@ def run_command(args: argparse.Namespace) -> int:
         bitrate=args.bitrate,
         config_path=args.config,
         state_dir=args.state_dir,
-        lock_offset_s=args.lock_offset_ms / 1000.0,
+        lock_offset_s=lock_offset_s(args),
     )
     try:
         daemon = Daemon(options)

@@ -8,18 +8,28 @@ comes from the interface's receive stamp (the kernel's, for socketcan), so it
 does not matter that the frame is read up to a tick later. Figures:
 ``bench/daemon_load.py`` and docs/performance.md.
 
+Each frame's time is its receive stamp as candump writes it, in microseconds
+(:func:`apest.daemon.stamps.log_time`), so that a candump of the same bus holds
+exactly the times the daemon used and replays to the same ticks (apest.tickrule,
+docs/daemon.md).
+
 A fault (``can.CanError`` or ``OSError`` on send or receive: interface down,
 bus-off, transmit buffer full) is reported to the caller (who logs and counts
 it) and retried with exponential backoff. A receive fault, or sends that keep
-failing, close the bus and reopen it after the backoff; one failed send only
-drops that tick's frames and holds sending back for the backoff. Nothing here
-touches the estimator: learned estimates stay, and inputs that stop arriving go
-stale in the core by themselves.
+failing, close the bus and reopen it after the backoff, except where the socket
+is still good: an interface that is merely down (``ENETDOWN``) or a full transmit
+queue (``ENOBUFS``). The socket then stays bound, as candump's does, and not a
+frame is missed when the link comes back. One failed send only drops that tick's
+frames and holds sending back for the backoff. Nothing here touches the
+estimator: learned estimates stay, and inputs that stop arriving go stale in the
+core by themselves.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import select
 import socket
 import struct
 from collections.abc import Callable, Collection, Sequence
@@ -30,6 +40,8 @@ import can
 from can.util import CAN_FD_DLC
 
 from apest.daemon.inbox import Inbox
+from apest.daemon.stamps import log_time
+from apest.engine import Engine
 from apest.io.codec import j1939_pgn
 
 #: backoff after the first fault and its ceiling (s)
@@ -46,12 +58,31 @@ BusFactory = Callable[[list[dict[str, Any]]], can.BusABC]
 # struct can_frame / canfd_frame (linux/can.h): id with flags, payload length, data at 8
 _CAN_HEADER = struct.Struct("=IB")
 _TIMESPEC = struct.Struct("@ll")  # SO_TIMESTAMPNS, which python-can turns on
+_DROPS = struct.Struct("=I")  # SO_RXQ_OVFL: frames the kernel dropped for this socket
 _CANFD_MTU = 72
 _CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
+# socket options of linux/socket.h (asm-generic) that Python's socket module lacks
+SO_TIMESTAMPNS, SO_RCVBUFFORCE, SO_RXQ_OVFL = 35, 33, 40
+#: the receive buffer asked for (bytes): about 5,000 frames, 12 s of the contract's
+#: inputs, so a stalled daemon catches up instead of the kernel dropping its frames
+#: (candump's -r in the VM tests is the same)
+RCVBUF = 4 * 1024 * 1024
 try:
-    _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+    _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_DROPS.size)
 except AttributeError:  # pragma: no cover - not Linux
     _ANCILLARY = 0
+
+
+#: errors after which the socket is still good: it is kept, not reopened
+KEEP_SOCKET_ERRNOS = frozenset({errno.ENETDOWN, errno.ENOBUFS, errno.EAGAIN})
+
+
+def keeps_socket(exc: BaseException) -> bool:
+    """Whether the socket is still good after this error (see the module doc)."""
+    code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
+    if code is None and isinstance(exc.__cause__, OSError):
+        code = exc.__cause__.errno
+    return code in KEEP_SOCKET_ERRNOS
 
 
 def raw_socket(bus: can.BusABC) -> socket.socket | None:
@@ -68,6 +99,19 @@ def raw_socket(bus: can.BusABC) -> socket.socket | None:
         return None
     sock = getattr(bus, "socket", None)
     return sock if isinstance(sock, socket.socket) else None
+
+
+def tune_socket(sock: socket.socket) -> None:
+    """A large receive buffer (:data:`RCVBUF`; ``SO_RCVBUFFORCE`` where apest may, else
+    as much as ``net.core.rmem_max`` allows) and the kernel's count of frames it
+    dropped for the socket (``SO_RXQ_OVFL``). Best effort: refused options are left."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, RCVBUF)
+    except OSError:
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
 
 
 def input_filters(
@@ -115,6 +159,23 @@ def input_filters(
     return filters
 
 
+def receive_filters(engine: Engine) -> list[dict[str, Any]]:
+    """The daemon's ``can_filters``: its input messages (:func:`input_filters`), and
+    apest's own output ids, so another sender on them is heard (apest's own frames do
+    not come back to it)."""
+    dec = engine.decoder
+    filters = input_filters(
+        dec.input_ids,
+        match_pgn=dec.match_pgn,
+        source_address=dec.source_address,
+        standard_ids=dec.standard_ids,
+    )
+    own = [
+        {"can_id": i, "can_mask": 0x1FFFFFFF, "extended": True} for i in engine.encoder.output_ids
+    ]
+    return filters + own
+
+
 def python_can_factory(
     interface: str, channel: str, bitrate: int | None = None, **extra: Any
 ) -> BusFactory:
@@ -157,6 +218,9 @@ class BusLink:
         self.opened = 0  #: successful opens (1 after a clean start)
         self.sent = 0
         self.send_dropped = 0
+        #: frames the kernel dropped for apest's socket (its buffer was full), as the
+        #: socket counts them (SO_RXQ_OVFL, socketcan only)
+        self.kernel_dropped = 0
 
     @property
     def is_open(self) -> bool:
@@ -177,6 +241,8 @@ class BusLink:
             return self._fault("open", exc, now)
         self.bus = bus
         self._raw = raw_socket(bus)
+        if self._raw is not None:
+            tune_socket(self._raw)
         self.opened += 1
         self._send_failures = 0
         return None
@@ -228,9 +294,12 @@ class BusLink:
                 if fd and length not in CAN_FD_DLC:
                     length = min(i for i in CAN_FD_DLC if i >= length)
                 stamp = 0.0
-                if anc:
-                    sec, nsec = _TIMESPEC.unpack_from(anc[0][2])
-                    stamp = sec + nsec * 1e-9
+                for _level, kind, value in anc:
+                    if kind == SO_TIMESTAMPNS:
+                        sec, nsec = _TIMESPEC.unpack_from(value)
+                        stamp = log_time(sec, nsec // 1000)  # candump's microseconds
+                    elif kind == SO_RXQ_OVFL:
+                        self.kernel_dropped = _DROPS.unpack_from(value)[0]
                 extended = bool(can_id & _CAN_EFF_FLAG)
                 put(
                     stamp,
@@ -247,13 +316,33 @@ class BusLink:
             self._inbox.queue_error(err)
         return n
 
+    def wait(self, timeout: float) -> None:
+        """Wait up to ``timeout`` s for a frame to arrive (what arrives is queued)."""
+        if timeout <= 0:
+            return
+        if self._raw is not None:
+            with contextlib.suppress(OSError, ValueError):
+                select.select([self._raw], [], [], timeout)
+            return
+        bus = self.bus
+        if bus is None:
+            return
+        try:
+            msg = bus.recv(timeout)
+        except (can.CanError, OSError) as exc:
+            self._inbox.queue_error(exc)
+            return
+        if msg is not None:
+            self._inbox.on_message_received(msg)
+
     def poll(self, now: float) -> list[BusFault]:
         """Act on receive errors and reopen a closed bus when its backoff has passed."""
         faults: list[BusFault] = []
         errors = self._inbox.errors()
         if errors and self.bus is not None:
             faults.append(self._fault("receive", errors[-1], now))
-            self.close()
+            if not keeps_socket(errors[-1]):
+                self.close()
         if self.bus is None and now >= self._retry_at:
             fault = self.open(now)
             if fault is not None:
@@ -277,7 +366,7 @@ class BusLink:
                 self.send_dropped += len(frames) - i
                 self._send_failures += 1
                 fault = self._fault("send", exc, now)
-                if self._send_failures >= REOPEN_AFTER_SEND_FAILURES:
+                if self._send_failures >= REOPEN_AFTER_SEND_FAILURES and not keeps_socket(exc):
                     self.close()
                 return fault
             self.sent += 1

@@ -1,14 +1,17 @@
-"""Received frames, stamped on arrival and queued for the tick thread.
+"""Received frames with their receive stamps, queued for the tick thread.
 
 The bus link (:meth:`apest.daemon.bus.BusLink.receive`, or any python-can
-listener, e.g. a Notifier's thread) calls :meth:`Inbox.on_message_received`; that
-only appends ``(arrival time, id, data, extended, fd)`` to a deque (appends and
-pops are atomic in CPython). The arrival time is the daemon's clock now, minus
-the age of the interface's own receive stamp (the kernel's for socketcan), so
-reading the frame late does not jitter the samples. The tick thread drains it
-(:meth:`Inbox.drain`) at the start of each tick, so decoding and the core run
-on one thread, in arrival order, exactly as in replay. Receive errors are queued
-too; the bus link acts on them.
+listener, e.g. a Notifier's thread) calls :meth:`Inbox.put` or
+:meth:`Inbox.on_message_received`; that only appends ``(stamp, id, data,
+extended, fd)`` to a deque (appends and pops are atomic in CPython). The stamp is
+the interface's own receive stamp (the kernel's for socketcan) in whole
+microseconds, as candump writes it (:func:`apest.daemon.bus.message_time`), never
+the moment the daemon read the frame: the tick rule runs on it, so a candump of
+the bus replays to the daemon's very ticks. A frame without a stamp gets the
+clock's time when it is queued. The tick thread drains the queue
+(:meth:`Inbox.drain`), so decoding and the core run on one thread, in arrival
+order, exactly as in replay. Receive errors are queued too; the bus link acts on
+them.
 
 Frames that are not data are counted by kind and never queued: error frames
 (socketcan delivers them to every socket) and remote frames. CAN FD frames are
@@ -17,7 +20,7 @@ decodes them where the DBC declares the message CAN FD and counts them as
 ``fd_mismatch`` elsewhere, so an FD frame on a classic input id is counted
 instead of being dropped by the kernel without a trace, and never decoded.
 
->>> box = Inbox(lambda: 5.0)
+>>> box = Inbox()
 >>> box.on_message_received(can.Message(arbitration_id=0x18FF100B, data=bytes(8)))
 >>> box.on_message_received(can.Message(arbitration_id=0x18FF100B, data=bytes(12), is_fd=True))
 >>> box.on_message_received(can.Message(arbitration_id=0x4, is_error_frame=True))
@@ -35,25 +38,19 @@ from collections.abc import Callable
 
 import can
 
-#: one received frame: (arrival time, arbitration id, data, extended id, CAN FD)
+from apest.daemon.stamps import message_time
+
+#: one received frame: (receive stamp, arbitration id, data, extended id, CAN FD)
 Received = tuple[float, int, bytes, bool, bool]
 
 #: a stalled tick thread keeps the newest frames only (about 10 s of the contract's inputs)
 MAX_QUEUED = 4096
-#: a receive stamp older than this (s) is not believed (the wall clock was stepped)
-MAX_AGE_S = 0.05
 
 
 class Inbox(can.Listener):
     """Thread-safe hand-over of received frames and receive errors."""
 
-    def __init__(
-        self,
-        now: Callable[[], float],
-        maxlen: int = MAX_QUEUED,
-        wall: Callable[[], float] = time.time,
-    ) -> None:
-        self._now = now
+    def __init__(self, wall: Callable[[], float] = time.time, maxlen: int = MAX_QUEUED) -> None:
         self._wall = wall
         self._frames: deque[Received] = deque(maxlen=maxlen)
         self._errors: deque[Exception] = deque(maxlen=16)
@@ -86,7 +83,8 @@ class Inbox(can.Listener):
         if msg.is_remote_frame:
             self.remote_frames += 1
             return
-        self.put(msg.timestamp, msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_fd)
+        stamp = message_time(msg.timestamp) if msg.timestamp > 0 else 0.0
+        self.put(stamp, msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_fd)
 
     def put(
         self,
@@ -99,13 +97,14 @@ class Inbox(can.Listener):
         remote: bool = False,
     ) -> None:
         """One received frame, without a ``can.Message`` (the bus link's socketcan read):
-        ``stamp`` is the interface's receive stamp (0: none).
+        ``stamp`` is its receive stamp in whole microseconds (0: none, the clock's now).
 
-        >>> box = Inbox(lambda: 5.0, wall=lambda: 100.0)
+        >>> box = Inbox(wall=lambda: 100.0000004)
         >>> box.put(99.99, 0x18FF100B, bytes(8), True, False)
+        >>> box.put(0.0, 0x18FF100B, bytes(8), True, False)
         >>> box.put(0.0, 0x1, b"", False, False, remote=True)
-        >>> [(round(t, 3), hex(i)) for t, i, _d, _e, _fd in box.drain()], box.remote_frames
-        ([(4.99, '0x18ff100b')], 1)
+        >>> [(t, hex(i)) for t, i, _d, _e, _fd in box.drain()], box.remote_frames
+        ([(99.99, '0x18ff100b'), (100.0, '0x18ff100b')], 1)
         """
         if error:
             self.error_frames += 1
@@ -117,13 +116,9 @@ class Inbox(can.Listener):
             self.fd_frames += 1
         if len(self._frames) == self._maxlen:
             self.dropped += 1
-        now = self._now()
-        if stamp > 0.0:
-            # the interface's receive stamp (the kernel's, for socketcan) is wall-clock
-            # time: use only its age, so reading the frame late does not shift the
-            # sample while a clock step cannot (the age is clamped)
-            now -= min(MAX_AGE_S, max(0.0, self._wall() - stamp))
-        self._frames.append((now, can_id, data, extended, fd))
+        if not stamp > 0.0:
+            stamp = message_time(self._wall())
+        self._frames.append((stamp, can_id, data, extended, fd))
         self.received += 1
 
     def on_error(self, exc: Exception) -> None:

@@ -2,7 +2,8 @@
 
 Per tick, the braking events that ended become ``observation_accepted`` (and
 ``estimate_updated`` with the new estimate) or ``event_rejected`` with the
-reason. At the estimate rate the input groups of APEST_Status are checked:
+reason; a ``fit_error`` (a bug in the event fit) is also an error line with the
+traceback. At the estimate rate the input groups of APEST_Status are checked:
 a group going stale logs ``input_stale``, coming back ``input_restored``, and a
 wheel whose published state changes logs ``estimate_updated``.
 """
@@ -48,7 +49,7 @@ class Reporter:
                     estimate_bar=_r(e.estimate_bar),
                     rule=e.rule,
                 )
-            else:  # (a fit_error is also logged as an error, by the daemon)
+            else:
                 self.log.info(
                     "event_rejected",
                     wheel=e.wheel,
@@ -56,6 +57,15 @@ class Reporter:
                     t=round(e.t, 3),
                     t_start=round(e.t_start, 3),
                     t_end=round(e.t_end, 3),
+                )
+            if e.reason == "fit_error":  # a bug in the event fit: the event was dropped
+                self.log.error(
+                    "fit_error",
+                    wheel=e.wheel,
+                    t=round(e.t, 3),
+                    t_start=round(e.t_start, 3),
+                    t_end=round(e.t_end, 3),
+                    traceback=e.detail,
                 )
         if events:
             self.wheels(engine)

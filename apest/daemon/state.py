@@ -41,6 +41,7 @@ from typing import Any, Literal
 
 from apest import __version__
 from apest.config import Config
+from apest.engine import Engine
 
 SCHEMA = 1
 STATE_FILE = "state.json"
@@ -84,7 +85,7 @@ def differing_parts(a: Config, b: Config) -> list[str]:
     return [k for k in pa if json.dumps(pa[k], default=str) != json.dumps(pb[k], default=str)]
 
 
-def _valid_wheels(doc: Any) -> WheelStates | None:
+def valid_wheels(doc: Any) -> WheelStates | None:
     if not isinstance(doc, dict) or not doc:
         return None
     out: WheelStates = {}
@@ -188,7 +189,7 @@ class StateFile:
             return self._aside(
                 "foreign", f"fingerprint {doc.get('fingerprint')!r} is not this config's {fp!r}"
             )
-        wheels = _valid_wheels(doc.get("wheels"))
+        wheels = valid_wheels(doc.get("wheels"))
         if wheels is None:
             return self._aside("corrupt", "wheels missing or malformed")
         saved_at = doc.get("saved_at")
@@ -229,3 +230,52 @@ def resolve_state_dir(cli: str | None, config: Config, env: dict[str, str] | Non
     if sd:
         return Path(sd.split(":")[0])
     return Path("/var/lib/apest")
+
+
+def restore(engine: Engine, state: StateFile, fp: str, log: Any) -> LoadResult:
+    """Resume the learned state kept in ``state`` into ``engine``, and say what happened.
+
+    A file that loads but does not restore (a value the estimator refuses) is moved
+    aside as corrupt, and the engine keeps the configured values. Logs
+    ``state_temp_removed`` (an unfinished save was cleaned up), then one of
+    ``state_restored``, ``state_absent`` or ``state_moved_aside``.
+    """
+    leftovers = state.remove_temporaries()
+    if leftovers:
+        log.warning(
+            "state_temp_removed",
+            dir=str(state.dir),
+            files=leftovers,
+            note="an unfinished save (apest was killed while saving); state.json is whole",
+        )
+    res = state.load(fp)
+    if res.outcome == "restored" and res.wheels is not None:
+        before = engine.learned_state()
+        try:
+            engine.restore(res.wheels)
+        except (KeyError, ValueError, TypeError) as exc:
+            engine.restore(before)
+            res = state.set_aside("corrupt", f"cannot restore it: {exc}")
+    path = str(state.path)
+    if res.outcome == "restored":
+        log.info(
+            "state_restored",
+            path=path,
+            saved_at=res.saved_at,
+            wheels={
+                w.name: {"estimate_bar": round(w.filter.estimate, 4), "n": w.filter.count}
+                for w in engine.wheels
+            },
+        )
+    elif res.outcome == "absent":
+        log.info("state_absent", path=path, note="starting from the configured values")
+    else:
+        log.warning(
+            "state_moved_aside",
+            path=path,
+            kind=res.outcome,
+            reason=res.reason,
+            moved_to=str(res.moved_to) if res.moved_to else None,
+            note="starting from the configured values",
+        )
+    return res
