@@ -32,6 +32,7 @@ from test_daemon_support import (
 
 from apest.config import load_config
 from apest.replay import replay_log
+from apest.replay.verify import verify_log
 
 WHEELS = ("FL", "FR", "RL", "RR")
 SPEEDS, PRESSURES, DRIVER = 0x18FF100B, 0x18FF110B, 0x18FF120B
@@ -86,9 +87,13 @@ def drive(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     # must reproduce is that, not the intended log
     inputs = {SPEEDS, PRESSURES, DRIVER, 0x18FF130B}
     live_log = write_log(tmp / "on_bus.log", [f for f in rec.on_bus if f[1] in inputs])
+    # the whole bus, the daemon's own frames too, as candump would have recorded it
+    recording = write_log(tmp / "recording.log", rec.on_bus)
     return {
         "replay": replay,
         "replay_on_bus": replay_log(live_log, load_config()).report,
+        "verify": verify_log(recording, load_config()),
+        "recording": recording,
         "frames": frames,
         "sent": sent,
         "recorded": rec.snapshot(),
@@ -111,17 +116,24 @@ def test_estimates_decode_and_arrive_at_10_hz(drive: dict[str, Any]) -> None:
         assert {e["EstimateState"] for e in est} <= {0, 1, 2, 3}
 
 
+def test_every_estimate_frame_sent_is_the_replays(drive: dict[str, Any]) -> None:
+    """A recording of the bus, replayed, publishes every estimate frame the daemon sent."""
+    v = drive["verify"]
+    assert v.differences == [], v.differences[:3]
+    for w in WHEELS:
+        r = v.wheels[w]
+        assert r["sent"] > 100 and r["matched"] == r["sent"] and r["differing"] == 0, (w, r)
+
+
 def test_final_estimates_equal_replay(drive: dict[str, Any]) -> None:
-    """Live estimates = ``replay_log`` of the same drive, as recorded on the bus."""
+    """Live estimates = ``replay_log`` of the same drive, as recorded on the bus: exactly."""
     initial = load_config().estimator.filter.initial_bar
     for w in WHEELS:
         ref = drive["replay_on_bus"]["wheels"][w]
         last = drive["estimates"][w][-1]
-        # on a loaded machine single observations differ by a few 0.01 bar between
-        # live and replay (see docs/daemon.md); a count may differ by one
-        assert abs(last["ObservationCount"] - len(ref["observations"])) <= 1, (w, last, ref)
+        assert last["ObservationCount"] == len(ref["observations"]), (w, last, ref)
         want = ref["estimate_bar"] if ref["estimate_bar"] is not None else initial
-        assert last["ApplicationPressure"] == pytest.approx(want, abs=0.03), (w, last, want)
+        assert round(last["ApplicationPressure"], 3) == round(want, 3), (w, last, want)
     # the drive must have taught something, or the comparison says little. How much
     # the drive as sent teaches depends on the machine's load: a sender that stalls
     # for tens of ms bunches frames, and a few events then fail the fit (7 to 11

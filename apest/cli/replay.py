@@ -8,7 +8,13 @@ import os
 import sys
 from typing import Any
 
-from apest.cli.options import add_config, add_log_format, add_profile
+from apest.cli.options import (
+    add_config,
+    add_lock_offset,
+    add_log_format,
+    add_profile,
+    lock_offset_s,
+)
 from apest.cli.usage import UsageError
 
 
@@ -38,17 +44,35 @@ def register(sub: Any) -> None:
         help="use the streaming reader instead of the bulk one (same results, slower)",
     )
     p.add_argument("--quiet", "-q", action="store_true", help="no summary table, no progress bar")
+    add_lock_offset(p)
+    p.add_argument(
+        "--state",
+        metavar="STATE_JSON",
+        help="start from this learned state (the daemon's state.json), as the daemon did",
+    )
+    p.add_argument(
+        "--verify",
+        action="store_true",
+        help="the log is a candump of a bus apest ran on: check that every estimate frame "
+        "the daemon sent is one this replay publishes (per wheel: matched, differing); "
+        "exit 1 at a difference, naming its time, wheel and both values",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from apest.config import ConfigError, load_config
+    from apest.config import ConfigError, load_config, with_lock_offset
     from apest.replay.bulk import fast_replay_log
     from apest.replay.report import summary_table
     from apest.replay.streaming import StrictError, replay_log
 
     try:
-        config = load_config(args.config, profile=args.profile)
+        config = with_lock_offset(
+            load_config(args.config, profile=args.profile), lock_offset_s(args)
+        )
+        state = _state(args.state, config) if args.state else None
+        if args.verify:
+            return _verify(args, config, state)
         result = (replay_log if args.no_fast else fast_replay_log)(
             args.log,
             config,
@@ -100,3 +124,59 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0
+
+
+def _state(path: str, config: Any) -> dict[str, dict[str, float]]:
+    """The learned state of a daemon's state file, for this configuration."""
+    import json
+    from pathlib import Path
+
+    from apest.daemon.state import fingerprint, valid_wheels
+
+    try:
+        doc = json.loads(Path(path).read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise UsageError(f"--state {path}: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise UsageError(f"--state {path}: not JSON: {exc}") from None
+    wheels = valid_wheels(doc.get("wheels")) if isinstance(doc, dict) else None
+    if wheels is None:
+        raise UsageError(f"--state {path}: not an apest state file (no wheels)")
+    fp = fingerprint(config)
+    if doc.get("fingerprint") != fp:
+        raise UsageError(
+            f"--state {path}: saved under another configuration (fingerprint "
+            f"{doc.get('fingerprint')!r}, this one's is {fp!r})"
+        )
+    return wheels
+
+
+def _verify(args: argparse.Namespace, config: Any, state: Any) -> int:
+    from apest.replay.verify import verify_log, verify_table
+
+    result = verify_log(args.log, config, state=state, fmt=args.log_format, progress=not args.quiet)
+    print(verify_table(result))
+    print(
+        f"\n{sum(w['sent'] for w in result.wheels.values())} estimate frames of the daemon "
+        f"checked against {result.replay_frames} frames the replay published; "
+        f"{result.status_frames} status frames not compared"
+    )
+    if not any(w["sent"] for w in result.wheels.values()):
+        print(f"apest replay: {args.log} holds no estimate frame of apest's", file=sys.stderr)
+        return 1
+    for d in result.differences[:5]:
+        replay = "nothing yet" if d.replay is None else f"{_values(d.replay)} (t={d.replay_t:.6f})"
+        print(
+            f"apest replay: t={d.t:.6f} {d.wheel}: the daemon sent {_values(d.daemon)}, "
+            f"the replay published {replay}",
+            file=sys.stderr,
+        )
+    if result.differences:
+        print(f"apest replay: {len(result.differences)} frames differ", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _values(sig: dict[str, float]) -> str:
+    keys = ("ApplicationPressure", "LastObservedPressure", "ObservationCount", "EstimateState")
+    return " ".join(f"{k}={sig[k]:g}" for k in keys if k in sig)

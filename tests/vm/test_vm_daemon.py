@@ -1,25 +1,22 @@
 """apest's daemon on a real vcan in a QEMU VM (see vmharness.py, docs/vm.md).
 
-Scenario 1: ``apest run`` on vcan0, a simulated drive played in real time with
-canplayer, everything captured with candump and decoded on the host; the live
-estimates must match ``apest replay`` of the same log.
+Scenario 1: ``apest run`` on vcan0, a realistic-chain drive played in real time
+with canplayer, a reload and the link going down and up on the way, everything
+captured with candump; ``apest replay --verify`` of that recording must find every
+estimate frame the daemon sent identical to the replay's.
 
 Scenario 2: systemd/apest.service under a real systemd: started, fed a drive,
 killed with SIGKILL mid-drive, restarted by systemd with its learned state
 restored, then stopped cleanly with its state file written.
 
-Both skip with "daemon not built yet" until ``apest run`` (and, for scenario 2,
-systemd/apest.service) exist; the check is made at test time.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import re
 import shlex
-import statistics
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -47,7 +44,6 @@ STATES = {0, 1, 2, 3, 4}
 # this of `apest replay` first, so a changed simulator shows up as such.
 SCENARIO = "all_wheels_flat"
 SEED = 1
-DRIVE_S_SCENARIO1 = 90.0
 DRIVE_S_SCENARIO2 = 90.0
 MIN_VALID = 3
 #: WatchdogSec for apest.service in the VM (see vm_dropin)
@@ -84,26 +80,17 @@ def apest(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     )
 
 
-def _has_subcommand(name: str) -> bool:
-    try:
-        return apest(name, "--help", timeout=120).returncode == 0
-    except (OSError, subprocess.TimeoutExpired):
-        return False
-
-
 @pytest.fixture(scope="module")
 def daemon_built() -> None:
-    if not (REPO / "apest" / "daemon").is_dir() or not _has_subcommand("run"):
-        pytest.skip("daemon not built yet (no `apest run`)")
-    for sub in ("simulate", "replay"):
-        if not _has_subcommand(sub):
-            pytest.skip(f"daemon not built yet (no `apest {sub}`)")
+    """apest's own commands must be there: a failing ``--help`` is a failure, not a skip."""
+    for sub in ("run", "simulate", "replay"):
+        res = apest(sub, "--help", timeout=120)
+        assert res.returncode == 0, f"apest {sub} --help failed: {res.stderr[-2000:]}"
 
 
 @pytest.fixture(scope="module")
 def unit_built(daemon_built: None) -> str:
-    if not UNIT_FILE.is_file():
-        pytest.skip("daemon not built yet (no systemd/apest.service)")
+    assert UNIT_FILE.is_file(), f"{UNIT_FILE} is missing"
     return UNIT_FILE.read_text()
 
 
@@ -188,55 +175,6 @@ grep -qE ' 18FF2[0-3F]80#' "$CANDUMP_LOG" || {{ echo "apest never published"; ex
 """
 
 
-def replay_recorded_inputs(candump_text: str, drive: Drive, outdir: Path) -> dict[str, Any]:
-    """``apest replay`` of the input frames as candump recorded them on vcan0: the
-    drive as it went over the bus, with the guest's timing slips."""
-    lines = [
-        f"({ts:.6f}) vcan0 {ident:08X}#{data.hex().upper()}"
-        for ts, _chan, ident, ext, data in parse_candump(candump_text)
-        if ext and ident & 0xFF == 0x0B
-    ]
-    log, report = outdir / "on_bus.log", outdir / "on_bus.json"
-    log.write_text("\n".join(lines) + "\n")
-    rep = apest("replay", str(log), "--config", str(drive.config), "--json", str(report))
-    assert rep.returncode == 0, rep.stderr
-    out: dict[str, Any] = json.loads(report.read_text())
-    return out
-
-
-def check_against_replay(
-    estimates: dict[str, list[Estimate]],
-    replay: dict[str, Any],
-    last_input_t: float,
-    *,
-    tolerance_bar: float,
-) -> None:
-    """The live daemon's final estimates against an ``apest replay`` report."""
-    for wheel in WHEELS:
-        ref = replay["wheels"][wheel]
-        assert ref["state"] == "valid", f"replay itself is not valid for {wheel}: {ref}"
-        # while inputs flowed (state 3 = stale inputs, e.g. a late frame under TCG)
-        live = [e for e in estimates[wheel] if e.t <= last_input_t and e.state != 3]
-        assert live, f"{wheel}: no estimate while the drive played"
-        last = estimates[wheel][-1]
-        n_ref = len(ref["observations"])
-        # one observation more or less than replay is tolerated (emulated-bus
-        # timing); the state must agree with the count either way
-        assert abs(last.count - n_ref) <= 1, (wheel, last, ref)
-        expect = STATE_VALID if last.count >= MIN_VALID else 1
-        assert live[-1].state == expect, f"{wheel}: final live state {live[-1]}"
-        assert last.count >= MIN_VALID - 1, (wheel, last)
-        assert last.pressure == pytest.approx(ref["estimate_bar"], abs=tolerance_bar), (
-            wheel,
-            last,
-            ref["estimate_bar"],
-        )
-        # once the drive is over the inputs go stale, and the daemon says so
-        after = [e for e in estimates[wheel] if e.t > last_input_t + 1.0]
-        assert after, f"{wheel}: no estimates after the drive ended"
-        assert after[-1].state == 3, f"{wheel}: inputs stopped but state is {after[-1].state}"
-
-
 def bus_timing(candump_text: str) -> str:
     """How late the other input frames of a cycle came after the wheel-speed frame."""
     last_speed = None
@@ -266,81 +204,102 @@ def read(outdir: Path, name: str) -> str:
 # --------------------------------------------------------------------------- scenario 1
 
 
-#: how scenario 1 starts the daemon in the guest (cwd is the checkout). The tick
-#: locks later than the default 2 ms after the wheel-speed frame: under TCG on a
-#: busy host the other frames of a bus cycle often arrive more than 2 ms after it
-#: (docs/vm.md), which a real bus does not do.
+#: scenario 1's drive: the realistic chain (bus jitter, reordering, loss and copies,
+#: sensor lags, coarse pressure), played in two parts with the link down between them
+VERIFY_SCENARIO = "realistic_chain"
+VERIFY_DRIVE_S = 150.0
+
+#: how scenario 1 starts the daemon in the guest (cwd is the checkout): the defaults,
+#: lock offset included (the daemon's timing no longer decides what it computes)
 DAEMON_CMD = (
     '"$APEST_PYTHON" -m apest run --interface socketcan --channel vcan0'
     f" --config {vmharness.GUEST_OUT}/vm.toml --state-dir /var/lib/apest-vm"
-    " --lock-offset-ms 8"
 )
 
 
-def test_daemon_on_vcan_matches_replay(tmp_path: Path, daemon_built: None) -> None:
+def test_daemon_on_vcan_publishes_what_its_recording_replays_to(
+    tmp_path: Path, daemon_built: None
+) -> None:
     run_and_check_scenario1(tmp_path, DAEMON_CMD)
 
 
+def split_drive(log: Path, outdir: Path, at: float) -> tuple[Path, Path]:
+    """The drive's lines before and after ``at`` of its length, as two logs."""
+    lines = [ln for ln in log.read_text().splitlines() if ln.startswith("(")]
+    t0, t1 = float(lines[0][1:].split(")")[0]), float(lines[-1][1:].split(")")[0])
+    cut = t0 + at * (t1 - t0)
+    first = [ln for ln in lines if float(ln[1:].split(")")[0]) < cut]
+    parts = outdir / "part1.log", outdir / "part2.log"
+    parts[0].write_text("\n".join(first) + "\n")
+    parts[1].write_text("\n".join(lines[len(first) :]) + "\n")
+    return parts
+
+
 def run_and_check_scenario1(tmp_path: Path, daemon_cmd: str) -> None:
-    drive = make_drive(tmp_path, DRIVE_S_SCENARIO1)
+    """canplayer plays a realistic-chain drive onto vcan0 at real rate while candump
+    records; ``apest run`` learns live, gets a SIGHUP while the first part plays, and
+    the link goes down and up between the parts. ``apest replay --verify`` of the
+    recording must find every estimate frame the daemon sent identical."""
+    log, truth, config = tmp_path / "drive.log", tmp_path / "truth.json", tmp_path / "vm.toml"
+    config.write_text(VM_CONFIG)
+    sim = apest(
+        "simulate", "--scenario", VERIFY_SCENARIO, "--seed", str(SEED), "--out", str(log),
+        "--truth", str(truth), "--duration", str(VERIFY_DRIVE_S),
+    )  # fmt: skip
+    assert sim.returncode == 0, sim.stderr
+    split_drive(log, tmp_path, 0.45)
     out = vmharness.GUEST_OUT
     script = f"""set -euo pipefail
-{GUEST_CAN_SETUP}
+{GUEST_CAN_SETUP.replace("candump -L", "candump -D -L")}
 {daemon_cmd} > {out}/daemon.log 2>&1 &
 DAEMON_PID=$!
 {wait_for_apest_frame(180)}
-date +%s.%N > {out}/play-start.txt
-canplayer -I {out}/drive.log vcan0=can0
-date +%s.%N > {out}/play-end.txt
-sleep 2   # the last estimates (10 Hz) go out
+canplayer -I {out}/part1.log vcan0=can0 &
+PLAYER=$!
+sleep 30
+kill -HUP "$DAEMON_PID"      # reload the unchanged configuration mid-drive
+wait "$PLAYER"
+ip link set vcan0 down
+sleep 2
+ip link set vcan0 up
+canplayer -I {out}/part2.log vcan0=can0
+sleep 3   # the inputs go stale, idle, and the last estimates go out
 kill -TERM "$DAEMON_PID"
 rc=0; wait "$DAEMON_PID" || rc=$?
 echo "$rc" > {out}/daemon-rc.txt
 {GUEST_CAN_STOP}
 """
-    timeout = 240 + DRIVE_S_SCENARIO1 * 1.5
+    timeout = 300 + VERIFY_DRIVE_S * 2
     res = vmharness.run_in_vm(script, outdir=tmp_path, timeout=timeout)
     print(f"VM: boot {res.boot_s} s, wall {res.duration_s:.1f} s")
     res.check()
     daemon_log = (tmp_path / "daemon.log").read_text(errors="replace")
     assert read(tmp_path, "daemon-rc.txt") == "0", daemon_log[-3000:]
-
-    dump = (tmp_path / "candump.log").read_text()
-    print(bus_timing(dump))
-    estimates, n_status, n_inputs, last_input_t = decode_estimates(dump)
-    play_start = float(read(tmp_path, "play-start.txt"))
-    play_end = float(read(tmp_path, "play-end.txt"))
-    assert n_inputs >= 0.95 * drive.n_input_frames, (n_inputs, drive.n_input_frames)
-    assert n_status >= 1
-    for wheel in WHEELS:
-        est = estimates[wheel]
-        assert est, f"no APEST_Estimate{wheel} frames"
-        assert {e.state for e in est} <= STATES
-        assert 4 not in {e.state for e in est}, f"{wheel} reported a fault"
-        during = [e.t for e in est if play_start <= e.t <= play_end]
-        # about 10 Hz while the drive plays (generous bounds: TCG is slow)
-        assert len(during) >= 3 * (play_end - play_start), (wheel, len(during))
-        gaps = [b - a for a, b in itertools.pairwise(during)]
-        assert 0.05 <= statistics.median(gaps) <= 0.25, (wheel, statistics.median(gaps))
-        counts = [e.count for e in est]
-        assert counts == sorted(counts), f"{wheel} observation count went backwards"
-    # against the drive as it went over the bus (what the daemon really saw), and
-    # against the log as written, which the guest's timing slips under TCG move a
-    # little: with three or four observations, one that moves by 0.06 bar moves the
-    # estimate by 0.02 (seen: RR 0.366 live against 0.388 of the log; in the next run
-    # 0.374 live, 0.371 on the bus). Even on the bus the daemon's ticks fall 8 ms
-    # after the wheel-speed frame and replay's 5 ms, so a late frame can land in a
-    # different tick (seen once: 0.015; within 0.001 on every wheel in another run).
-    # The tolerances are tests/test_daemon.py's
-    on_bus = replay_recorded_inputs(dump, drive, tmp_path)
-    for wheel in WHEELS:
-        print(
-            f"{wheel}: live {estimates[wheel][-1].pressure:.3f}, replay on bus "
-            f"{on_bus['wheels'][wheel]['estimate_bar']}, of the log "
-            f"{drive.replay['wheels'][wheel]['estimate_bar']}"
-        )
-    check_against_replay(estimates, on_bus, last_input_t, tolerance_bar=0.03)
-    check_against_replay(estimates, drive.replay, last_input_t, tolerance_bar=0.05)
+    events = [json.loads(x) for x in daemon_log.splitlines() if x.startswith("{")]
+    names = [e["event"] for e in events]
+    assert "config_reloaded" in names, names[-20:]
+    assert "bus_error" in names  # the link went down under it
+    assert "frames_late" not in names, [e for e in events if e["event"] == "frames_late"]
+    dump = tmp_path / "candump.log"
+    print(bus_timing(dump.read_text()))
+    verify = apest("replay", str(dump), "--config", str(config), "--verify", "-q", timeout=600)
+    print(verify.stdout)
+    print(verify.stderr[-3000:])
+    assert verify.returncode == 0, verify.stderr[-3000:]
+    rows = {
+        m.group(1): (int(m.group(2)), int(m.group(3)), int(m.group(4)))
+        for m in re.finditer(r"^(FL|FR|RL|RR)\s+(\d+)\s+(\d+)\s+(\d+)$", verify.stdout, re.M)
+    }
+    assert set(rows) == set(WHEELS), verify.stdout
+    for w, (sent, matched, differing) in rows.items():
+        assert sent > 5 * VERIFY_DRIVE_S and matched == sent and differing == 0, (w, rows[w])
+    # and the daemon learned something on the way: the recording's replay report
+    report = tmp_path / "recording.json"
+    rep = apest("replay", str(dump), "--config", str(config), "--json", str(report), "-q")
+    assert rep.returncode == 0, rep.stderr
+    learned = json.loads(report.read_text())["wheels"]
+    assert all(len(learned[w]["observations"]) >= MIN_VALID for w in WHEELS), learned
+    (tmp_path / "verify.txt").write_text(verify.stdout)
 
 
 # --------------------------------------------------------------------------- scenario 2

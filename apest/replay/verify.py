@@ -1,0 +1,189 @@
+"""``apest replay LOG --verify``: the estimate frames the daemon sent, against the replay's.
+
+A candump of the live bus holds the daemon's inputs with the receive stamps it
+ran on, and the estimate frames it sent. Replayed, the same frames in with the
+same stamps run the same core ticks (apest.tickrule), so every estimate frame the
+daemon sent must be a frame the replay published for that wheel. This is the
+check for drives recorded on vehicles and replayed in CI with a new apest
+version (openpilot's process replay does the same for its daemons).
+
+The bus carries no tick number, so each frame the daemon sent is matched, in
+order, to the earliest frame of the replay for the same wheel that is identical
+to it, published no later than the daemon sent it, no earlier than the one
+matched before, and at most ``lag_s`` before it (the daemon catches up after a
+stall and then sends only its newest frames, so it may skip some). While the
+core idles (no wheel-speed frames) the daemon repeats its last frames; those are
+matched to the replay's last. A frame that matches nothing is a difference: its
+time, its wheel, and what the daemon and the replay published then. The status
+frame is not compared: its tick overruns and bus errors are the live daemon's.
+
+>>> m = Matcher([(1.0, b"a"), (2.0, b"b"), (3.0, b"b")], lag_s=2.0)
+>>> m.match(1.004, b"a"), m.match(3.1, b"b"), m.match(3.2, b"c")
+(1.0, 2.0, None)
+>>> m.matched, m.differing
+(2, 1)
+"""
+
+from __future__ import annotations
+
+import bisect
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from apest.config import BUILTIN_DBC, Config
+from apest.engine import Engine
+from apest.io.bulkcandump import iter_chunks
+from apest.io.codec import load_dbc
+from apest.replay.bulk import chunks_of, replay_with
+
+#: how far (s) a frame the daemon sent may come after the replay's frame it matches
+LAG_S = 2.0
+
+
+@dataclass
+class Difference:
+    """One frame the daemon sent that the replay did not publish."""
+
+    t: float
+    wheel: str
+    daemon: dict[str, float]
+    replay: dict[str, float] | None
+    replay_t: float | None
+
+
+class Matcher:
+    """One wheel's estimate frames of the replay, matched against the daemon's in order."""
+
+    def __init__(self, published: list[tuple[float, bytes]], lag_s: float = LAG_S) -> None:
+        self.times = [t for t, _ in published]
+        self.data = [d for _, d in published]
+        self.lag_s = lag_s
+        self.next = 0  # the earliest replay frame the next match may take
+        self.matched = 0
+        self.differing = 0
+
+    def expected(self, t: float) -> int | None:
+        """The replay's latest frame at or before ``t``."""
+        i = bisect.bisect_right(self.times, t) - 1
+        return i if i >= 0 else None
+
+    def match(self, t: float, data: bytes) -> float | None:
+        """The time of the replay frame a frame the daemon sent at ``t`` matches, or None."""
+        hi = bisect.bisect_right(self.times, t)  # frames published by then
+        lo = max(self.next, bisect.bisect_left(self.times, t - self.lag_s))
+        if lo >= hi and hi > self.next:
+            lo = hi - 1  # none in the window: the core idles, the daemon repeats its last
+        for j in range(lo, hi):
+            if self.data[j] == data:
+                self.next = j
+                self.matched += 1
+                return self.times[j]
+        self.differing += 1
+        return None
+
+
+@dataclass
+class VerifyResult:
+    """Per wheel: frames the daemon sent, matched and differing; the differences."""
+
+    wheels: dict[str, dict[str, Any]] = field(default_factory=dict)
+    differences: list[Difference] = field(default_factory=list)
+    status_frames: int = 0
+    replay_frames: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.differences and any(w["sent"] for w in self.wheels.values())
+
+
+def _frames_of(
+    path: Path, ids: set[int], fmt: str
+) -> tuple[dict[int, list[tuple[float, bytes]]], float | None]:
+    """Every frame of ``ids`` (29-bit) in the log, in log order; the log's last stamp."""
+    out: dict[int, list[tuple[float, bytes]]] = {i: [] for i in ids}
+    last: float | None = None
+    source, _size = chunks_of(path, fmt)
+    for chunk in source:
+        if len(chunk):
+            last = float(chunk.t[-1])
+        keep = [i for i, (c, e) in enumerate(zip(chunk.can_id, chunk.extended, strict=True))
+                if e and int(c) in ids]  # fmt: skip
+        for i in keep:
+            n = int(chunk.dlen[i])
+            data = int(chunk.payload[i]).to_bytes(8, "little")[:n]
+            out[int(chunk.can_id[i])].append((float(chunk.t[i]), data))
+    return out, last
+
+
+def verify_log(
+    path: str | Path,
+    config: Config,
+    *,
+    state: dict[str, dict[str, float]] | None = None,
+    fmt: str = "auto",
+    lag_s: float = LAG_S,
+    progress: bool = False,
+) -> VerifyResult:
+    """Replay ``path`` (from the learned ``state`` the daemon started with, if any) and
+    match the estimate frames it holds against the replay's (see the module doc)."""
+    path = Path(path)
+    engine = Engine(config)
+    if state is not None:
+        engine.restore(state)
+    wheels = [w.name for w in engine.wheels]
+    ids = dict(zip(engine.encoder.output_ids, [*wheels, "status"], strict=True))
+    sent, last = _frames_of(path, set(ids), fmt)
+    with tempfile.TemporaryDirectory(prefix="apest-verify-") as tmp:
+        out = Path(tmp) / "replay.log"
+        # the ticks the daemon ran on its clock once the inputs stopped, up to the end
+        # of the recording, run too
+        run = replay_with(engine, path, out_log=out, progress=progress, fmt=fmt, until=last)
+        ours: dict[int, list[tuple[float, bytes]]] = {i: [] for i in ids}
+        for chunk in iter_chunks(out):
+            for t, c, p in zip(chunk.t.tolist(), chunk.can_id.tolist(), chunk.payload.tolist(),
+                               strict=True):  # fmt: skip
+                ours[c].append((t, int(p).to_bytes(8, "little")))
+    db = load_dbc(BUILTIN_DBC)
+    result = VerifyResult(replay_frames=run.result.published)
+    for can_id, name in ids.items():
+        if name == "status":
+            result.status_frames = len(sent[can_id])
+            continue
+        msg = db.get_message_by_name(f"APEST_Estimate{name}")
+
+        def decode(data: bytes, msg: Any = msg) -> dict[str, float]:
+            return dict(msg.decode(data, decode_choices=False, scaling=True))
+
+        m = Matcher(ours[can_id], lag_s)
+        for t, data in sent[can_id]:
+            if m.match(t, data) is None and len(result.differences) < 1000:
+                j = m.expected(t)
+                result.differences.append(
+                    Difference(
+                        t,
+                        name,
+                        decode(data),
+                        None if j is None else decode(m.data[j]),
+                        None if j is None else m.times[j],
+                    )
+                )
+        result.wheels[name] = {
+            "sent": len(sent[can_id]),
+            "matched": m.matched,
+            "differing": m.differing,
+        }
+    return result
+
+
+def verify_table(result: VerifyResult) -> str:
+    """The per-wheel counts as a text table."""
+    head = ("wheel", "sent", "matched", "differing")
+    rows = [
+        (w, str(r["sent"]), str(r["matched"]), str(r["differing"]))
+        for w, r in result.wheels.items()
+    ]
+    widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
+    return "\n".join("  ".join(c.ljust(n) for c, n in zip(r, widths, strict=True)).rstrip()
+                     for r in (head, *rows))  # fmt: skip
