@@ -71,12 +71,17 @@ def test_table_without_plot(report_json: Path, capsys: pytest.CaptureFixture[str
     assert main(["report", str(report_json)]) == 0
     out = capsys.readouterr().out.splitlines()
     report = json.loads(report_json.read_text())
-    assert [line.split()[0] for line in out] == list(report["wheels"])
+    # the replay's own table (apest.replay.report.summary_table): header, dashes, wheels
+    assert out[0].split()[:3] == ["wheel", "state", "estimate"]
+    assert [line.split()[0] for line in out[2:]] == list(report["wheels"])
     fl = report["wheels"]["FL"]
-    assert (
-        f"{fl['estimate_bar']:.3f}" in out[0]
-        and f"{len(fl['observations'])} observations" in out[0]
-    )
+    assert out[2].split()[1:] == [
+        fl["state"],
+        f"{fl['estimate_bar']:.3f}",
+        f"{fl['spread_bar']:.3f}",
+        str(len(fl["observations"])),
+        str(len(fl["rejected_events"])),
+    ]
 
 
 @pytest.mark.parametrize(

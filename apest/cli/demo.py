@@ -48,6 +48,7 @@ def estimate_table(truth: dict[str, Any], report: dict[str, Any]) -> str:
     FL     0.400         -      -  init          0         0      0
     """
     from apest.sim.score import score_wheel
+    from apest.text import table
 
     head = ("wheel", "truth", "estimate", "error", "state", "observed", "rejected", "false")
     rows = [head]
@@ -67,20 +68,23 @@ def estimate_table(truth: dict[str, Any], report: dict[str, Any]) -> str:
                 str(s.false + s.unbraked + s.in_reject),
             )
         )
-    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
-    right = (False, True, True, True, False, True, True, True)
-    out = []
-    for r in rows:
-        cells = [
-            c.rjust(n) if ra else c.ljust(n) for c, n, ra in zip(r, widths, right, strict=True)
-        ]
-        out.append("  ".join(cells).rstrip())
-    out.insert(1, "-" * len(out[0]))
-    return "\n".join(out)
+    return table(rows, right={1, 2, 3, 5, 6, 7})
+
+
+def _directory(out: Path) -> None:
+    """``--out``: an existing directory, or one created now (with its parents)."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file; the demo writes a directory of files")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create it ({exc.strerror or exc})") from None
 
 
 def run(args: argparse.Namespace) -> int:
     from apest.config import ConfigError, load_config
+    from apest.extras import require
+    from apest.io.atomic import AtomicOutput, Output, check_outputs
     from apest.plots.demo import plot
     from apest.replay.streaming import replay_log
     from apest.sim.output import write_outputs
@@ -88,9 +92,20 @@ def run(args: argparse.Namespace) -> int:
 
     if not (0.0 < args.minutes <= 600.0) or not math.isfinite(args.minutes):
         raise UsageError("--minutes must be in (0, 600]")
+    require("matplotlib", "plot")  # the figure comes last: know now that it can be drawn
+    try:
+        config = load_config(profile=args.profile)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    _directory(out)
     log, truth_path = out / "demo.log", out / "truth.json"
+    report_path, png = out / "report.json", out / "demo.png"
+    scenario = Path(args.scenario)
+    check_outputs(
+        [Output("--out", p) for p in (log, truth_path, report_path, png)],
+        [("the scenario", scenario if scenario.is_file() else None)],
+    )
     try:
         truth = write_outputs(args.scenario, args.seed, log, truth_path, args.minutes * 60.0)
     except (ScenarioError, ValueError) as exc:
@@ -98,18 +113,14 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"simulated {args.scenario} seed {args.seed}: {len(truth['events'])} brake events -> {log}"
     )
-    try:
-        config = load_config(profile=args.profile)
-    except ConfigError as exc:
-        raise UsageError(str(exc)) from None
     result = replay_log(log, config, progress=True, trace=True)
     report = result.report
-    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    with AtomicOutput(report_path) as fh:
+        fh.write(json.dumps(report, indent=2) + "\n")
     print(estimate_table(truth, report))
     if result.trace is None or len(result.trace["t"]) == 0:
         print("no aligned samples to plot")
         return 0
-    png = out / "demo.png"
     plot(png, truth, report, result.trace, "FL")
     print(f"wrote {png}")
     return 0

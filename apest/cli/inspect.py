@@ -66,6 +66,8 @@ class Inspection:
 
     frames: int = 0
     bad_lines: int = 0
+    meta_lines: int = 0  # headers and comments of ASC, TRC, CSV
+    first_bad: Any = None  # the first unreadable line (a BadLine)
     t_first: float = math.inf
     t_last: float = -math.inf
     roles: dict[str, _Seen] = field(default_factory=dict)  # by store name
@@ -78,7 +80,7 @@ def inspect_log(path: Any, config: Any, fmt: str = "auto") -> tuple[Any, Inspect
     import numpy as np
 
     from apest.engine import Engine
-    from apest.io.bulkdecode import decode_message
+    from apest.io.bulkdecode import MessageIndex, decode_message
     from apest.io.codec import EFF_FLAG
     from apest.replay.bulk import chunks_of
     from apest.replay.streaming import log_file
@@ -86,26 +88,23 @@ def inspect_log(path: Any, config: Any, fmt: str = "auto") -> tuple[Any, Inspect
     path = log_file(path)
     engine = Engine(config)
     decoder = engine.decoder
-    messages = decoder.messages
-    index = {id(d): m for m, d in enumerate(messages)}
+    lookup = MessageIndex(decoder)
+    messages = lookup.messages
     names = {i: n for n, i in engine.store.index.items()}
     out = Inspection(roles={n: _Seen() for n in decoder.roles})
-    known: dict[int, int] = {}
     source, _size = chunks_of(path, fmt)
     for chunk in source:
         out.bad_lines += sum(1 for b in chunk.bad if b.category != "meta")
+        out.meta_lines += sum(1 for b in chunk.bad if b.category == "meta")
+        if out.first_bad is None:
+            out.first_bad = next((b for b in chunk.bad if b.category != "meta"), None)
         if not len(chunk):
             continue
         out.frames += len(chunk)
         out.t_first = min(out.t_first, float(chunk.t.min()))
         out.t_last = max(out.t_last, float(chunk.t.max()))
+        msg = lookup.of(chunk.can_id, chunk.extended)
         keys = chunk.can_id | np.where(chunk.extended, EFF_FLAG, 0)
-        uniq, inverse = np.unique(keys, return_inverse=True)
-        for key in uniq.tolist():
-            if key not in known:
-                dec = decoder.lookup(key & ~EFF_FLAG, bool(key & EFF_FLAG))
-                known[key] = -1 if dec is None or dec.length > 8 else index[id(dec)]
-        msg = np.array([known[k] for k in uniq.tolist()], dtype=np.int64)[inverse]
         for key, count in zip(*np.unique(keys[msg < 0], return_counts=True), strict=True):
             k = (int(key) & ~EFF_FLAG, bool(int(key) & EFF_FLAG))
             out.other[k] = out.other.get(k, 0) + int(count)
@@ -154,6 +153,7 @@ def _shown(path: Any) -> str:
 def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, list[str]]:
     """The table for the terminal, and the one-line problems (missing roles first)."""
     from apest.io.codec import format_id, group_digits
+    from apest.text import table as text_table
 
     span = ins.t_last - ins.t_first if ins.frames else 0.0
     head = [f"log: {log}: {group_digits(ins.frames)} frames over {span:.1f} s"]
@@ -223,9 +223,6 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
         )
     for msg, n in sorted(ins.short_dlc.items()):
         notes.append(f"{msg}: {group_digits(n)} frames shorter than the DBC says (ignored)")
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    table = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    table.insert(1, "  ".join("-" * w for w in widths))
     other = sorted(ins.other.items(), key=lambda kv: (-kv[1], kv[0]))
     tail = []
     if other:
@@ -240,13 +237,18 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
         )
     if not problems:
         tail.append(f"all {len(decoder.roles)} configured inputs found")
-    text = "\n".join([*head, "", *table, "", *tail, *notes])
+    text = "\n".join([*head, "", text_table(rows), "", *tail, *notes])
     return text, problems
 
 
 def run(args: argparse.Namespace) -> int:
     from apest.config import ConfigError, load_config
 
+    if args.log == "-":
+        raise UsageError(
+            "- (standard input): inspect reads a file; save the log first "
+            "(candump -L can0 > bus.log), or replay it: apest replay -"
+        )
     try:
         config = load_config(args.config)
         decoder, ins = inspect_log(args.log, config, args.log_format)
@@ -258,6 +260,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     except (PermissionError, UnicodeDecodeError) as exc:
         raise UsageError(f"cannot read {args.log}: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    from apest.cli.replay import format_read
+    from apest.replay.report import nothing_read
+
+    fmt = format_read("", args.log, args.log_format)
+    empty = nothing_read(
+        args.log, fmt, ins.frames, ins.bad_lines, ins.meta_lines, ins.first_bad, inspect=False
+    )
+    if empty is not None:
+        raise UsageError(empty)
     text, problems = report(decoder, ins, config, args.log)
     print(text)
     for line in problems:

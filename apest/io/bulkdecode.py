@@ -9,6 +9,8 @@ float, the same no-value codes (NaN, not counted as out of range), the same
 DBC's [min, max], and the same unit factor. :func:`decode_message` does a whole
 message, multiplexers included (each signal only from the frames that carry it).
 tests/test_fastreplay.py and tests/test_foreign_codec.py check both agree.
+:class:`MessageIndex` finds the input message of each frame, for the bulk replay and
+``apest inspect`` alike.
 
 Every layout of a classic CAN frame (up to 8 bytes) is taken; a CAN FD message
 longer than 8 bytes is not (:func:`supported`), and its replay takes the
@@ -27,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from apest.io.codec import CompiledSignal, MessageDecoder
+from apest.io.codec import EFF_FLAG, CompiledSignal, InputDecoder, MessageDecoder
 
 #: widest field the array rules take
 MAX_LENGTH = 64
@@ -176,3 +178,51 @@ def decode_message(
             v, oor = decode_array(sig, frames, be)
             out.append((col, sig, None, v, oor))
     return out
+
+
+class MessageIndex:
+    """Which of a decoder's input messages each frame of an array is: its index into
+    :attr:`messages`, or -1 for an id no input uses (and for a CAN FD message longer
+    than the 8 bytes the arrays hold).
+
+    Ids met before (11-bit and 29-bit apart: :func:`~apest.io.codec.frame_key`) are
+    mapped by bisection in a sorted table; only new ones go through the decoder's
+    lookup (PGN and source-address rules included), once each.
+
+    >>> from apest.config import load_config
+    >>> from apest.engine import Engine
+    >>> index = MessageIndex(Engine(load_config()).decoder)
+    >>> m = index.of(np.array([0x18FF100B, 0x123]), np.array([True, False]))
+    >>> [index.messages[i].name if i >= 0 else None for i in m.tolist()]
+    ['EBS_WheelSpeeds', None]
+    """
+
+    def __init__(self, decoder: InputDecoder) -> None:
+        self.decoder = decoder
+        self.messages = decoder.messages
+        self._index = {id(d): m for m, d in enumerate(self.messages)}
+        self._known: dict[int, int] = {}
+        self._ids = np.zeros(0, dtype=np.int64)  # the keys of _known, sorted
+        self._table = np.zeros(0, dtype=np.int64)  # their message indices
+
+    def of(self, can_id: I64, extended: B) -> I64:
+        """The message index of each frame (``can_id`` and ``extended`` side by side)."""
+        keys = can_id | np.where(extended, EFF_FLAG, 0)
+        pos = np.searchsorted(self._ids, keys)
+        if not (pos < len(self._ids)).all() or not (self._ids[pos] == keys).all():
+            for key in np.unique(keys).tolist():
+                self.index_of(key)
+            self._ids = np.array(sorted(self._known), dtype=np.int64)
+            self._table = np.array([self._known[i] for i in self._ids.tolist()], dtype=np.int64)
+            pos = np.searchsorted(self._ids, keys)
+        out: I64 = self._table[pos] if len(keys) else np.zeros(0, dtype=np.int64)
+        return out
+
+    def index_of(self, key: int) -> int:
+        """The message a frame key decodes as (its index), or -1; cached per key."""
+        m = self._known.get(key)
+        if m is None:
+            dec = self.decoder.lookup(key & ~EFF_FLAG, bool(key & EFF_FLAG))
+            ok = dec is not None and dec.length <= 8
+            m = self._known[key] = self._index[id(dec)] if ok else -1
+        return m
