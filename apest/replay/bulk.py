@@ -38,7 +38,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import TextIO, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,9 +47,10 @@ from apest.config import Config
 from apest.core.event import EventResult
 from apest.core.resample import BlockState, place, resample_block
 from apest.engine import Engine
+from apest.io.atomic import AtomicOutput, is_stdio
 from apest.io.bulkcandump import CHUNK_BYTES, Chunk, iter_chunks
-from apest.io.bulkdecode import decode_message, supported
-from apest.io.codec import EFF_FLAG, MessageDecoder
+from apest.io.bulkdecode import MessageIndex, decode_message, supported
+from apest.io.codec import MessageDecoder
 from apest.io.frames import Frame, format_line
 from apest.io.logformats import BadLine, detect_format, iter_log
 from apest.io.logformats.textio import decompressed_size
@@ -158,11 +159,8 @@ class _Filler:
 
     def __init__(self, engine: Engine) -> None:
         self.decoder = engine.decoder
-        self.messages = _decoders(engine)
-        self._index = {id(d): m for m, d in enumerate(self.messages)}
-        self._known: dict[int, int] = {}
-        self._ids = np.zeros(0, dtype=np.int64)  # the ids of _known, sorted
-        self._table = np.zeros(0, dtype=np.int64)  # their message indices
+        self.lookup = MessageIndex(engine.decoder)
+        self.messages = self.lookup.messages
         n = len(engine.store.values)
         self.values = np.full(n, np.nan)  # the store after the frames so far
         self.times = np.full(n, -np.inf)
@@ -175,32 +173,6 @@ class _Filler:
         if engine.resampler is not None:
             self.resampled = [BlockState() for _ in range(n)]
             self.interpolated = list(engine.resampler.interpolated)
-
-    def _message_of(self, chunk: Chunk) -> NDArray[np.int64]:
-        """Index into :attr:`messages` of each frame; -1 for unknown ids.
-
-        Ids met before (11-bit and 29-bit apart: :func:`~apest.io.codec.frame_key`) are
-        mapped by bisection in a sorted table; only new ones go through the decoder's
-        lookup (PGN and source-address rules included).
-        """
-        keys = chunk.can_id | np.where(chunk.extended, EFF_FLAG, 0)
-        pos = np.searchsorted(self._ids, keys)
-        if not (pos < len(self._ids)).all() or not (self._ids[pos] == keys).all():
-            for key in np.unique(keys).tolist():
-                self._index_of(key)
-            self._ids = np.array(sorted(self._known), dtype=np.int64)
-            self._table = np.array([self._known[i] for i in self._ids.tolist()], dtype=np.int64)
-            pos = np.searchsorted(self._ids, keys)
-        out: NDArray[np.int64] = self._table[pos] if len(keys) else np.zeros(0, dtype=np.int64)
-        return out
-
-    def _index_of(self, key: int) -> int:
-        """The message a frame key decodes as (its index), or -1; cached per key."""
-        m = self._known.get(key)
-        if m is None:
-            dec = self.decoder.lookup(key & ~EFF_FLAG, bool(key & EFF_FLAG))
-            m = self._known[key] = -1 if dec is None else self._index[id(dec)]
-        return m
 
     def fill(
         self,
@@ -220,7 +192,7 @@ class _Filler:
         running totals are kept (the bulk core does not publish the status frame).
         """
         n = len(chunk)
-        msg = self._message_of(chunk)
+        msg = self.lookup.of(chunk.can_id, chunk.extended)
         lengths = np.array([d.length for d in self.messages] + [0], dtype=np.int64)
         is_fd = np.array([d.fd for d in self.messages] + [False], dtype=np.bool_)
         # the decoder's order: unknown id, then CAN FD against classic, then too short
@@ -402,7 +374,7 @@ def replay_with(
 ) -> FastRun:
     """Replay a log through a given engine (fresh, or with a restored learned state)."""
     path = log_file(path)
-    if not engine_supported(engine):  # the same result, frame by frame
+    if not engine_supported(engine) or is_stdio(path):  # the same result, frame by frame
         t0 = time.perf_counter()
         res, span = replay_with_engine(
             engine, path, out_log=out_log, progress=progress, fmt=fmt, on_event=on_event
@@ -414,7 +386,8 @@ def replay_with(
     filler = _Filler(engine)
     result = ReplayResult(report={})
     source, size = chunks_of(path, fmt, chunk_bytes)
-    out: TextIO | None = open(out_log, "w", encoding="ascii") if out_log else None  # noqa: SIM115
+    sink = AtomicOutput(out_log, encoding="ascii", compress=True) if out_log else None
+    out: TextIO | None = None if sink is None else cast(TextIO, sink.file)
     channel = config.can.channel
     bar = Progress(size, enabled=None if progress else False)
     t0 = time.perf_counter()
@@ -474,6 +447,7 @@ def replay_with(
             if len(chunk):
                 lo, hi = min(lo, float(chunk.t.min())), max(hi, float(chunk.t.max()))
             ticks, bounds = sched.ticks_of(chunk.t)
+            result.ticks_run += len(ticks)
             per_tick = out is not None or not bulk  # the status frame reads the counters
             vals, times, counts = filler.fill(chunk, bounds, ticks, per_tick_counters=per_tick)
             c2 = clock()
@@ -498,12 +472,18 @@ def replay_with(
         filler.finish(engine)
         if (last := sched.last_tick()) is not None:
             run_tick(last)
+            result.ticks_run += 1
+    except BaseException:
+        if sink is not None:
+            sink.abort()  # no half-written file; the old one, if any, stays
+        raise
     finally:
         bar.close()
-        if out is not None:
-            out.close()
-    finish_result(result, path, config, engine, sched.k, t0)
+        if sink is not None:
+            sink.commit()
     span = (lo, hi) if result.frames else None
+    result.span = span
+    finish_result(result, path, config, engine, sched.k, t0)
     return FastRun(result, engine, span, spent)
 
 
@@ -529,7 +509,7 @@ def fast_replay_log(
     given, receives the seconds per stage (see :class:`FastRun`).
     """
     engine = Engine(config)
-    if trace or strict or not engine_supported(engine):
+    if trace or strict or not engine_supported(engine) or is_stdio(path):
         return replay_log(
             path,
             config,

@@ -13,12 +13,13 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, cast
 
 from apest.config import Config
 from apest.core.event import EventResult
 from apest.engine import Engine
-from apest.io.logformats import BadLine, iter_log
+from apest.io.atomic import AtomicOutput, is_stdio
+from apest.io.logformats import BadLine, iter_log, read_stdin
 from apest.replay.progress import Progress
 from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, finish_result
 from apest.replay.ticks import TickClock, tick_runner
@@ -73,8 +74,11 @@ def _estimate_lines(path: Path) -> int:
 
 
 def log_file(path: str | Path) -> Path:
-    """``path``, if it is a file to replay; else the error that says what it is."""
+    """``path``, if it is a file to replay (or ``-``, standard input); else the error
+    that says what it is."""
     path = Path(path)
+    if is_stdio(path):
+        return path
     if path.is_dir():
         raise IsADirectoryError(
             f"{path} is a directory, not a log file (apest fleet replays directories)"
@@ -82,6 +86,17 @@ def log_file(path: str | Path) -> Path:
     if not path.is_file():
         raise FileNotFoundError(f"no such log file: {path}")
     return path
+
+
+def _counted(result: ReplayResult, run_tick: Callable[[float], None]) -> Callable[[float], None]:
+    """``run_tick``, counting the ticks it runs (``result.ticks_run``: the time the frames
+    cover, where ``result.ticks`` also counts the grid points a gap jumps over)."""
+
+    def tick(at: float) -> None:
+        result.ticks_run += 1
+        run_tick(at)
+
+    return tick
 
 
 def replay_log(
@@ -127,20 +142,29 @@ def replay_with_engine(
     stale_ticks = math.ceil(config.estimator.stale_after_s / dt) + 1
     result = ReplayResult(report={})
     tracer = _Trace(engine) if trace else None
-    out: TextIO | None = open(out_log, "w", encoding="ascii") if out_log else None  # noqa: SIM115
+    if is_stdio(path):  # a pipe: its format told from its first lines, its length unknown
+        result.log_format, items = read_stdin(fmt)
+        progress = False
+    else:
+        items = iter_log(path, fmt)
+    sink = AtomicOutput(out_log, encoding="ascii", compress=True) if out_log else None
+    out: TextIO | None = None if sink is None else cast(TextIO, sink.file)
     channel = config.can.channel
     bar = Progress(_estimate_lines(path), unit=" lines", enabled=None if progress else False)
     t0 = time.perf_counter()
     clock = TickClock(dt, stale_ticks)
     on_frame = engine.on_frame
-    run_tick = tick_runner(
-        engine, result, out, channel, on_event, None if tracer is None else tracer.sample
+    run_tick = _counted(
+        result,
+        tick_runner(
+            engine, result, out, channel, on_event, None if tracer is None else tracer.sample
+        ),
     )
     lo, hi = math.inf, -math.inf
 
     try:
         n_items = 0
-        for item in iter_log(path, fmt):
+        for item in items:
             n_items += 1
             if type(item) is BadLine:
                 if item.category == "meta":  # headers and comments of ASC, TRC, CSV
@@ -162,10 +186,15 @@ def replay_with_engine(
                 bar.update(n_items)
         if (last := clock.last_tick()) is not None:
             run_tick(last)
+    except BaseException:
+        if sink is not None:
+            sink.abort()  # no half-written file; the old one, if any, stays
+        raise
     finally:
         bar.close()
-        if out is not None:
-            out.close()
+        if sink is not None:
+            sink.commit()
+    result.span = (lo, hi) if result.frames else None
     finish_result(result, path, config, engine, clock.k, t0)
     if tracer is not None:
         result.trace = tracer.arrays()

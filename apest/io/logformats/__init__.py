@@ -15,16 +15,28 @@ See docs/log-formats.md.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+import io
+import itertools
+import sys
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import NamedTuple
+from typing import BinaryIO, NamedTuple
 
 from apest.io.frames import Frame
 from apest.io.logformats import asc, blf, candump, pycsv, screen, sqlitelog, trc
-from apest.io.logformats.detect import detect_format
+from apest.io.logformats.detect import detect_format, sniff_text
 from apest.io.logformats.records import BadLine
+from apest.io.logformats.textio import numbered_lines, open_stream
 
-__all__ = ["FORMATS", "BadLine", "LogFormat", "detect_format", "iter_log"]
+__all__ = [
+    "FORMATS",
+    "STDIN_FORMATS",
+    "BadLine",
+    "LogFormat",
+    "detect_format",
+    "iter_log",
+    "read_stdin",
+]
 
 
 class LogFormat(NamedTuple):
@@ -76,3 +88,56 @@ def iter_log(path: Path, fmt: str = "auto") -> Iterator[Frame | BadLine]:
         with open(path, "rb"):  # fail now, not at the first next(), on a missing file
             pass
     return FORMATS[name].read(path)
+
+
+#: what standard input takes: candump's line formats, as a pipe brings them
+#: (``candump -L can0 | apest replay -``); the others need a file
+STDIN_FORMATS: dict[str, Callable[[Iterable[tuple[int, str] | BadLine]], Iterator[Frame | BadLine]]]
+STDIN_FORMATS = {
+    "candump": candump.parse_lines,
+    "candump-screen": screen.parse_lines,
+    "candump-screen-delta": lambda lines: screen.parse_lines(lines, delta=True),
+}
+#: lines read before standard input's format is told (``auto``)
+_SNIFF_LINES = 10
+
+
+def read_stdin(
+    fmt: str = "auto", stream: BinaryIO | None = None
+) -> tuple[str, Iterator[Frame | BadLine]]:
+    """A log piped in: the format it is read in, and its frames and bad lines.
+
+    ``stream`` defaults to standard input's bytes (gzip, bzip2 and xz are
+    decompressed). With ``fmt="auto"`` the first lines tell the format
+    (:func:`~apest.io.logformats.detect.sniff_text`), waiting for them; a format
+    that needs a file raises ValueError at once. Ctrl-C (KeyboardInterrupt) while
+    waiting for a line ends the input, so a live pipe can be stopped and still replayed.
+
+    >>> import io
+    >>> name, items = read_stdin(stream=io.BytesIO(b"(1.000000) can0 123#01\\nx\\n"))
+    >>> name, [type(x).__name__ for x in items]
+    ('candump', ['Frame', 'BadLine'])
+    """
+    if fmt != "auto" and fmt not in STDIN_FORMATS:
+        if fmt not in FORMATS:
+            raise ValueError(f"unknown log format {fmt!r}; choose auto, {', '.join(FORMATS)}")
+        raise ValueError(
+            f"standard input takes {', '.join(STDIN_FORMATS)}; to read {fmt}, "
+            "save the log to a file and name the file"
+        )
+    raw = sys.stdin.buffer if stream is None else stream
+    text = io.TextIOWrapper(open_stream(raw), encoding="utf-8", errors="replace")
+
+    def readline(limit: int) -> str:
+        try:
+            return text.readline(limit)
+        except KeyboardInterrupt:  # Ctrl-C on a live pipe: the end of the input
+            return ""
+
+    lines = numbered_lines(readline)
+    if fmt == "auto":
+        head = list(itertools.islice(lines, _SNIFF_LINES))
+        sniffed = sniff_text("".join(x[1] for x in head if isinstance(x, tuple)))
+        fmt = sniffed if sniffed in STDIN_FORMATS else "candump"  # whose reader names every line
+        lines = itertools.chain(head, lines)
+    return fmt, STDIN_FORMATS[fmt](lines)

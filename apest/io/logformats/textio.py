@@ -108,29 +108,48 @@ def iter_lines(path: Path) -> Iterator[tuple[int, str] | BadLine]:
     ends the file with one :class:`BadLine` saying so.
     """
     with io.TextIOWrapper(open_binary(path), encoding="utf-8", errors="replace") as fh:
-        read = fh.readline
-        lineno = 0
-        while True:
+        yield from numbered_lines(fh.readline)
+
+
+def open_stream(stream: BinaryIO) -> BinaryIO:
+    """A byte stream that may be compressed (standard input), decompressed on the fly:
+    the magic bytes are peeked, so a pipe that cannot seek is read as it is."""
+    peek = getattr(stream, "peek", None)
+    head = peek(8)[:8] if peek is not None else b""
+    kind = next((name for magic, name in _MAGIC if head.startswith(magic)), "")
+    if kind == "gzip":
+        return cast(BinaryIO, gzip.GzipFile(fileobj=stream, mode="rb"))
+    if kind == "bzip2":
+        return cast(BinaryIO, bz2.BZ2File(stream, "rb"))
+    if kind == "xz":
+        return cast(BinaryIO, lzma.LZMAFile(stream, "rb"))
+    return stream
+
+
+def numbered_lines(read: Callable[[int], str]) -> Iterator[tuple[int, str] | BadLine]:
+    """:func:`iter_lines` over any ``readline`` (a file's, or standard input's)."""
+    lineno = 0
+    while True:
+        try:
+            line = read(LINE_LIMIT)
+        except STREAM_ERRORS as exc:
+            yield bad(lineno + 1, "", f"damaged or truncated compressed file: {exc}")
+            return
+        if not line:
+            return
+        lineno += 1
+        if len(line) == LINE_LIMIT and not line.endswith("\n"):
             try:
-                line = read(LINE_LIMIT)
-            except STREAM_ERRORS as exc:
-                yield bad(lineno + 1, "", f"damaged or truncated compressed file: {exc}")
-                return
-            if not line:
-                return
-            lineno += 1
-            if len(line) == LINE_LIMIT and not line.endswith("\n"):
-                try:
+                rest = read(LINE_LIMIT)
+                while rest and not rest.endswith("\n"):
                     rest = read(LINE_LIMIT)
-                    while rest and not rest.endswith("\n"):
-                        rest = read(LINE_LIMIT)
-                except STREAM_ERRORS as exc:
-                    yield bad(lineno, line, f"damaged or truncated compressed file: {exc}")
-                    return
-                yield bad(lineno, line, f"line longer than {LINE_LIMIT} characters")
-                continue
-            if line.strip():
-                yield lineno, line
+            except STREAM_ERRORS as exc:
+                yield bad(lineno, line, f"damaged or truncated compressed file: {exc}")
+                return
+            yield bad(lineno, line, f"line longer than {LINE_LIMIT} characters")
+            continue
+        if line.strip():
+            yield lineno, line
 
 
 S = TypeVar("S")
