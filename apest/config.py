@@ -276,17 +276,23 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
     raise TypeError(f"unsupported config type {tp!r} for {key}")  # a bug, not user input
 
 
-def _overlay(base: Any, table: Any, where: str) -> Any:
-    """``base`` (a dataclass instance) with the keys of ``table`` replaced, checked."""
+#: fields of the parameter classes that are not keys of the file (set from elsewhere)
+_NOT_KEYS = frozenset({"wheels", "source", "base_dir"})
+
+
+def _overlay(base: Any, table: Any, where: str, also: tuple[str, ...] = ()) -> Any:
+    """``base`` (a dataclass instance) with the keys of ``table`` replaced, checked.
+    ``also``: keys the table may hold that the caller reads itself (named as known)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{where} = {_fmt(table)}: must be a table")
     hints = typing.get_type_hints(type(base))
-    names = {f.name for f in dataclasses.fields(base)}
+    names = {f.name for f in dataclasses.fields(base)} - _NOT_KEYS
     changes: dict[str, Any] = {}
     for key, value in table.items():
         full = f"{where}.{key}" if where else key
-        if key not in names or key in ("wheels", "source", "base_dir"):
-            raise ConfigError(f"unknown key {full} (known: {', '.join(sorted(names))})")
+        if key not in names:
+            known = ", ".join(sorted(names | set(also)))
+            raise ConfigError(f"unknown key {full} (known: {known})")
         tp = hints[key]
         current = getattr(base, key)
         if dataclasses.is_dataclass(current):
@@ -580,7 +586,7 @@ def _apply(cfg: Config, doc: dict[str, Any], source: str, base_dir: Path) -> Con
     if est is not None:
         if isinstance(est, dict):
             est = {k: v for k, v in est.items() if k != "profile"}  # chosen before the layers
-        changes["estimator"] = _overlay(cfg.estimator, est, "estimator")
+        changes["estimator"] = _overlay(cfg.estimator, est, "estimator", also=("profile",))
     can = doc.get("can")
     if isinstance(can, dict) and isinstance(can.get("dbc"), str):  # one file, or "" = built-in
         doc["can"] = dict(can, dbc=[can["dbc"]] if can["dbc"] else [])

@@ -2,8 +2,8 @@
 
 A feature that needs one calls :func:`require`; without the package installed it
 raises :class:`MissingExtra`, which the command line prints as one line naming
-the package and the extra to install, with exit code 2 (whatever else the command
-writes, tables and reports, is written before it).
+the package and the extra to install, with exit code 2. Commands require what they
+will need before their work (a fleet's figure, the demo's), not after it.
 
 >>> require("json", "plot").__name__
 'json'

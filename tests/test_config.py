@@ -132,6 +132,21 @@ def test_unknown_key_is_named(text: str, key: str) -> None:
     assert "unknown" in msg
 
 
+@pytest.mark.parametrize(
+    ("text", "known"),
+    [
+        # profile is read before the layers, but it is a key of the table all the same
+        ('[estimator]\nprofle = "thesis"\n', "profile"),
+        ("[estimator]\ncolour = 1\n", "stale_after_s"),
+        ("[wheels.FL]\ncolour = 1\n", "speed"),
+    ],
+)
+def test_the_known_keys_are_the_keys_of_the_file(text: str, known: str) -> None:
+    names = _error(text).split("(known: ")[1].rstrip(")").split(", ")
+    assert known in names
+    assert not {"wheels", "source", "base_dir"} & set(names)  # fields no file sets
+
+
 # -- bad values: wrong type and out of range -------------------------------------------
 
 

@@ -1,15 +1,13 @@
 """Optional packages that are not installed: one line naming the extra, exit 2, no traceback.
 
 Each case hides the package from this process (``sys.modules[name] = None`` makes
-its import fail as if it were not installed) and runs the command in-process. What
-does not need the package is still written: the fleet table and summary before a
-plot, the report JSON and the estimate table of the demo (the installed-wheel case
-is tests/test_package.py).
+its import fail as if it were not installed) and runs the command in-process. The
+package is checked before the work: no replay, no drive, nothing written (the
+installed-wheel case is tests/test_package.py).
 """
 
 from __future__ import annotations
 
-import csv
 import sys
 from pathlib import Path
 
@@ -66,21 +64,19 @@ def test_a_broken_dependency_of_an_installed_package_is_not_hidden(
     assert info.value.name == "apest_missing_dependency_xyz"
 
 
-def test_fleet_plot_without_matplotlib_still_writes_the_table(
+def test_fleet_plot_without_matplotlib_fails_before_any_replay(
     fleet_dir: Path,
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     hide(monkeypatch, "plot")
+    monkeypatch.setattr("apest.fleet.run.run_fleet", lambda *a, **k: pytest.fail("replayed"))
     out, png = tmp_path / "fleet.csv", tmp_path / "fleet.png"
     assert main(["fleet", str(fleet_dir), "--out", str(out), "--plot", str(png)]) == 2
     cap = capsys.readouterr()
     the_line(cap.err, "matplotlib", "plot", "fleet")
-    assert "1 vehicle, 4 wheels" in cap.out
-    with out.open() as fh:
-        assert {r["wheel"] for r in csv.DictReader(fh)} == {"FL", "FR", "RL", "RR"}
-    assert not png.exists()
+    assert cap.out == "" and not out.exists() and not png.exists()
 
 
 def test_report_plot_without_matplotlib(
@@ -97,16 +93,16 @@ def test_report_plot_without_matplotlib(
     the_line(capsys.readouterr().err, "matplotlib", "plot", "report")
 
 
-def test_demo_without_matplotlib_writes_everything_but_the_figure(
+def test_demo_without_matplotlib_fails_before_the_drive(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     hide(monkeypatch, "plot")
+    monkeypatch.setattr("apest.sim.output.write_outputs", lambda *a, **k: pytest.fail("ran"))
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--minutes", "1"]) == 2
     cap = capsys.readouterr()
     the_line(cap.err, "matplotlib", "plot", "demo")
-    assert "truth" in cap.out
-    assert {p.name for p in out.iterdir()} == {"demo.log", "truth.json", "report.json"}
+    assert cap.out == "" and not out.exists()
 
 
 def test_fleet_on_dask_without_dask_fails_before_any_replay(

@@ -5,8 +5,7 @@ dependencies only (the versions of uv.lock, no extras) into a new virtual
 environment, and every command is run from a directory that is not the checkout,
 so the DBCs, presets and scenarios must come from the package's own data. The
 installed package has no matplotlib, so ``apest demo`` also shows how a missing
-optional package is reported: one line naming the extra, exit 2, and every file
-but the figure written.
+optional package is reported: one line naming the extra, exit 2, before any work.
 """
 
 from __future__ import annotations
@@ -164,13 +163,10 @@ def test_run_on_the_virtual_interface_until_sigterm(installed: Path, outside: Pa
     assert (outside / "state" / "state.json").is_file()
 
 
-def test_demo_without_matplotlib_writes_all_but_the_figure(installed: Path, outside: Path) -> None:
+def test_demo_without_matplotlib_says_so_before_the_drive(installed: Path, outside: Path) -> None:
     proc = _exits([str(installed / "apest"), "demo", "--out", "demo", "--minutes", "1"], outside, 2)
-    assert proc.stderr.strip().splitlines()[-1] == (
+    assert proc.stderr.strip().splitlines() == [
         "apest demo: matplotlib is not installed: pip install 'apest[plot]'"
-    )
-    assert "Traceback" not in proc.stderr
-    assert "wheel" in proc.stdout and "truth" in proc.stdout  # the estimate table
-    for name in ("demo.log", "truth.json", "report.json"):
-        assert (outside / "demo" / name).is_file(), name
-    assert not (outside / "demo" / "demo.png").exists()
+    ]
+    assert proc.stdout == ""  # no drive simulated, nothing replayed
+    assert not (outside / "demo").exists()

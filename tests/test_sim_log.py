@@ -135,6 +135,32 @@ def test_cli_writes_both_files(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert "single_wheel seed 3" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("scenario", ["all_wheels_flat", "chain_bus"])
+def test_start_moves_every_stamp_and_nothing_else(tmp_path: Path, scenario: str) -> None:
+    """``--start``: the same truck on another day. Every line keeps its id and data, every
+    stamp moves by the difference (to the microsecond the log prints), and so do the
+    truth's times; the truth then says where the log starts."""
+    from apest.cli.simulate import start_time
+    from apest.sim.engine import T0
+
+    a, b = tmp_path / "a.log", tmp_path / "b.log"
+    start = start_time("2026-03-09T08:00")
+    write_outputs(scenario, 1, a, tmp_path / "a.json", 60.0)
+    truth = write_outputs(scenario, 1, b, tmp_path / "b.json", 60.0, start=start)
+    shift = start - T0
+    la, lb = a.read_text().splitlines(), b.read_text().splitlines()
+    assert len(la) == len(lb) > 0
+    for x, y in zip(la, lb, strict=True):
+        assert x.split(")")[1] == y.split(")")[1]
+        assert abs(float(y[1:18]) - float(x[1:18]) - shift) < 2.5e-6
+    before = json.loads((tmp_path / "a.json").read_text())
+    assert "start_t" not in before and truth["start_t"] == start == 1773043200.0
+    assert len(truth["events"]) == len(before["events"]) > 0
+    for e, f in zip(before["events"], truth["events"], strict=True):
+        assert abs(f["t_start"] - e["t_start"] - shift) < 2.5e-6
+    assert truth["wheels"] == before["wheels"]
+
+
 def test_cli_rejects_unknown_scenario(tmp_path: Path) -> None:
     from apest.cli.usage import UsageError
 

@@ -8,16 +8,21 @@ the estimator) is imported when it runs, so ``apest --help`` starts at once.
 Exit codes: 0 done; 1 the command ran and found a problem (``--strict`` met a
 bad line, a fleet with no vehicle replayed, ``apest inspect`` missing a
 required input); 2 usage: a bad argument, configuration or file, or a missing
-optional package (:class:`apest.extras.MissingExtra`); 130 interrupted.
+optional package (:class:`apest.extras.MissingExtra`), or an output that would
+destroy an input or cannot be written (:class:`apest.io.atomic.OutputError`); 130
+interrupted; 141 the reader of stdout went away (``apest replay x | head``), as ``cat``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from apest import __version__
 from apest.cli.usage import UsageError
@@ -33,6 +38,7 @@ COMMANDS: tuple[str, ...] = (
     "apest.cli.fleet",
     "apest.cli.report",
     "apest.cli.inspect",
+    "apest.cli.watch",
 )
 
 #: thread-pool sizes of the numerical libraries, set before numpy loads (docs/performance.md)
@@ -46,8 +52,16 @@ def single_threaded() -> None:
         os.environ.setdefault(var, "1")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with a mistake told in one line (what is wrong, where the help is)
+    rather than the usage block and the error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="apest",
         description=(
             "Learn each wheel's brake application pressure from CAN data and publish it "
@@ -62,16 +76,51 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: the exit code of a command whose reader went away (``| head``), as ``cat`` gives it
+#: (128 + SIGPIPE)
+EXIT_PIPE = 141
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null: the reader of the pipe is gone, and the interpreter's
+    flush at exit would otherwise fail and print a second error."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+
+
+#: the exit code after SIGTERM (128 + 15), as if killed by it
+EXIT_TERM = 143
+
+
+def _terminated(_signum: int, _frame: object) -> None:
+    """SIGTERM: stop as an exception does, so outputs being written are dropped (their
+    temporary files removed, the old files kept), then exit 143."""
+    raise SystemExit(EXIT_TERM)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     single_threaded()
     parser = build_parser()
     args = parser.parse_args(argv)
     from apest.extras import MissingExtra
+    from apest.io.atomic import OutputError
 
+    if args.command != "run":  # the daemon handles SIGTERM itself (it saves its state)
+        signal.signal(signal.SIGTERM, _terminated)
     try:
-        return int(args.func(args))
-    except (UsageError, MissingExtra) as exc:
-        print(f"apest {args.command}: {exc}", file=sys.stderr)
+        code = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
+        return code
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_PIPE
+    except (UsageError, MissingExtra, OutputError) as exc:
+        with contextlib.suppress(BrokenPipeError):
+            print(f"apest {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
-from apest.cli.options import add_config, add_profile
+from apest.cli.options import add_config, add_profile, config_inputs
 from apest.cli.usage import UsageError
 from apest.fleet.discover import LOG_SUFFIXES
 from apest.fleet.table import (
@@ -16,6 +17,7 @@ from apest.fleet.table import (
     PARQUET_EXTRA,
     flagged,
     is_parquet,
+    is_table,
     write_table,
 )
 
@@ -64,7 +66,9 @@ def register(sub: Any) -> None:
             f"(and on {MIN_DRIFT_DAYS} days or more)"
         ),
     )
-    p.add_argument("--plot", metavar="FLEET.png", help="draw the fleet's distribution")
+    p.add_argument(
+        "--plot", metavar="FLEET.png", help="draw the fleet's distribution (.png, .svg or .pdf)"
+    )
     p.add_argument(
         "--dask",
         metavar="local|tcp://HOST:8786",
@@ -79,10 +83,27 @@ def _count(n: int, noun: str) -> str:
     return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
+def _not_among_the_logs(out: str, inputs: list[str]) -> None:
+    """Refuse an ``--out`` inside a directory of logs that is a file there but not a table
+    an earlier run wrote: it would be taken for the table and replaced (``.csv`` is a
+    log format too)."""
+    if not os.path.isfile(out) or is_table(out):
+        return
+    real = os.path.realpath(out)
+    for d in inputs:
+        if os.path.isdir(d) and real.startswith(os.path.join(os.path.realpath(d), "")):
+            raise UsageError(
+                f"--out {out} is a file among the logs in {d}, not a table apest fleet "
+                "wrote: name another file"
+            )
+
+
 def run(args: argparse.Namespace) -> int:
-    from apest.config import ConfigError
+    from apest.config import ConfigError, load_config
     from apest.extras import require
     from apest.fleet.run import run_fleet
+    from apest.io.atomic import Output, check_outputs
+    from apest.plots import FORMATS
 
     if args.jobs < 1:
         raise UsageError("--jobs must be >= 1")
@@ -92,9 +113,27 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--drift-bar must be > 0")
     if not args.drift_min_days >= 0:
         raise UsageError("--drift-min-days must be >= 0")
-    # what the run will need, before hours of replay, not after
+    try:
+        config = load_config(args.config, profile=args.profile)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    # what the run will write and need, before hours of replay, not after
+    check_outputs(
+        [
+            Output("--out", args.out, (".csv", ".parquet"), "apest fleet writes a table"),
+            Output("--plot", args.plot, tuple(FORMATS), "a figure"),
+        ],
+        [
+            *(("the log", p) for p in args.inputs if os.path.isfile(p)),
+            ("the mapping", args.mapping),
+            *config_inputs(args.config, config),
+        ],
+    )
+    _not_among_the_logs(args.out, args.inputs)
     if is_parquet(args.out):
         require(*PARQUET_EXTRA)
+    if args.plot:
+        require("matplotlib", "plot")
     if args.dask:
         require("dask.distributed", "fleet")
     try:

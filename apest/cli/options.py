@@ -35,3 +35,18 @@ def add_log_format(p: argparse.ArgumentParser) -> None:
         metavar="FORMAT",
         help="log format: auto (detect from the content; default), " + ", ".join(FORMATS),
     )
+
+
+#: what ``--out-log`` and ``apest simulate --out`` may be named: candump ``-l`` logs
+LOG_SUFFIXES = (".log", ".txt", ".candump", "")
+
+
+def config_inputs(path: str | None, config: object | None = None) -> list[tuple[str, str]]:
+    """A command's configuration file and the DBC files it names, as inputs that no
+    output may overwrite (:func:`apest.io.atomic.check_outputs`)."""
+    from apest.config import Config
+
+    out = [] if path is None else [("the configuration", path)]
+    if isinstance(config, Config):
+        out += [("the DBC", str(p)) for p in config.dbc_paths()]
+    return out

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from typing import Any
 
-from apest.cli.options import add_config, add_log_format, add_profile
+from apest.cli.options import LOG_SUFFIXES, add_config, add_log_format, add_profile, config_inputs
 from apest.cli.usage import UsageError
 
 
@@ -19,16 +18,30 @@ def register(sub: Any) -> None:
         description=(
             "Replay a CAN log (candump -l and other formats) through the estimator, "
             "exactly as the live daemon would run, and print a per-wheel summary. "
-            "Bad lines are counted and reported with their line numbers."
+            "Bad lines are counted and reported with their line numbers. No output may "
+            "be one of the inputs; each is written whole or not at all."
         ),
-        epilog="Inspect published frames: python -m cantools decode dbc/apest.dbc < FRAMES",
+        epilog=(
+            "Decode the published frames with apest's output DBC: apest dbc --out apest.dbc, "
+            "then python -m cantools decode apest.dbc < FRAMES"
+        ),
     )
-    p.add_argument("log", metavar="LOG", help="the log file (candump -l: '(t) can0 18FF100B#...')")
+    p.add_argument(
+        "log",
+        metavar="LOG",
+        help="the log file (candump -l: '(t) can0 18FF100B#...'), or - for standard input "
+        "(candump -L can0 | apest replay -)",
+    )
     add_config(p)
     add_profile(p)
-    p.add_argument("--json", metavar="REPORT", help="write the report (docs/interface.md) here")
     p.add_argument(
-        "--out-log", metavar="FRAMES", help="write the published frames as a candump -l log"
+        "--json", metavar="REPORT", help="write the report (docs/interface.md) here; - for stdout"
+    )
+    p.add_argument(
+        "--out-log",
+        metavar="FRAMES",
+        help="write the published frames as a candump -l log (.log, .txt; .gz, .xz or .bz2 "
+        "compressed); - for stdout",
     )
     add_log_format(p)
     p.add_argument("--strict", action="store_true", help="stop at the first bad line (exit 1)")
@@ -43,12 +56,33 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from apest.config import ConfigError, load_config
+    from apest.io.atomic import AtomicOutput, Output, check_outputs, is_stdio
+    from apest.io.codec import group_digits, no_speed_frames
     from apest.replay.bulk import fast_replay_log
-    from apest.replay.report import summary_table
+    from apest.replay.report import nothing_read, summary_table
     from apest.replay.streaming import StrictError, replay_log
 
     try:
         config = load_config(args.config, profile=args.profile)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    check_outputs(
+        [
+            Output("--json", args.json, stdout=True),
+            Output(
+                "--out-log",
+                args.out_log,
+                LOG_SUFFIXES,
+                "apest writes a candump -l log here",
+                stdout=True,
+                compressed=True,
+            ),
+        ],
+        [("the log", args.log), *config_inputs(args.config, config)],
+    )
+    #: stdout carries the report or the frames: the table stays out of it
+    table = not args.quiet and not (is_stdio(args.json) or is_stdio(args.out_log))
+    try:
         result = (replay_log if args.no_fast else fast_replay_log)(
             args.log,
             config,
@@ -65,27 +99,40 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     except (PermissionError, UnicodeDecodeError) as exc:
         raise UsageError(f"cannot read {args.log}: {exc}") from None
+    except ValueError as exc:  # a format standard input cannot take
+        raise UsageError(str(exc)) from None
     except StrictError as exc:
         print(f"apest replay: {exc}", file=sys.stderr)
         return 1
     report = result.report
     if args.json:
-        tmp = f"{args.json}.tmp{os.getpid()}"
-        with open(tmp, "w", encoding="utf-8") as fh:
+        with AtomicOutput(args.json) as fh:
             json.dump(report, fh, indent=2)
             fh.write("\n")
-        os.replace(tmp, args.json)
-    from apest.io.codec import no_speed_frames
-
+    first = result.bad_lines[0] if result.bad_lines else None
+    problem = nothing_read(
+        args.log,
+        format_read(result.log_format, args.log, args.log_format),
+        result.frames,
+        result.bad_line_count,
+        result.meta_lines,
+        first,
+    )
+    if problem is not None:
+        raise UsageError(problem)
     if (problem := no_speed_frames(report)) is not None:
         raise UsageError(problem)  # the config does not fit the log: one line, exit 2
-    if not args.quiet:
+    if table:
         print(summary_table(report))
         rate = result.frames / result.elapsed_s if result.elapsed_s > 0 else 0.0
+        span = 0.0 if result.span is None else result.span[1] - result.span[0]
         print(
-            f"\n{result.frames} frames, {result.ticks} ticks in {result.elapsed_s:.1f} s "
-            f"({rate:,.0f} frames/s); {result.published} frames published"
+            f"\n{group_digits(result.frames)} frames over {span:.1f} s of log, "
+            f"{group_digits(result.ticks)} ticks in {result.elapsed_s:.1f} s "
+            f"({rate:,.0f} frames/s); {group_digits(result.published)} frames published"
         )
+    for note in result.notes:
+        print(f"apest replay: warning: {note}", file=sys.stderr)
     if result.bad_line_count:
         first = result.bad_lines[0]
         print(
@@ -100,3 +147,20 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0
+
+
+def format_read(told: str, log: str, fmt: str) -> str:
+    """The format a log was read in: ``told`` (from standard input's first lines), the
+    one named (``--format``), or the one detected from the file."""
+    from pathlib import Path
+
+    from apest.io.logformats import detect_format
+
+    if told:
+        return told
+    if fmt != "auto":
+        return fmt
+    try:
+        return detect_format(Path(log))
+    except OSError:
+        return "auto"

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from apest.extras import require
+from apest.io.atomic import AtomicOutput
 
 #: the CSV columns, in order (docs/fleet.md)
 COLUMNS = (
@@ -242,7 +243,8 @@ def table(
 
 
 def write_csv(rows: Sequence[dict[str, Any]], out: str | Path) -> None:
-    with open(out, "w", newline="", encoding="utf-8") as fh:
+    """The table as CSV, written whole or not at all (:class:`~apest.io.atomic.AtomicOutput`)."""
+    with AtomicOutput(out, newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(COLUMNS))
         w.writeheader()
         w.writerows(rows)
@@ -291,12 +293,24 @@ def write_parquet(rows: Sequence[dict[str, Any]], out: str | Path) -> None:
     kinds = [(c, PARQUET_KINDS.get(c, "float")) for c in COLUMNS]
     schema = pa.schema([(c, types[k]) for c, k in kinds])
     arrays = [pa.array([value(k, r[c]) for r in rows], type=types[k]) for c, k in kinds]
-    pq.write_table(pa.Table.from_arrays(arrays, schema=schema), str(out))
+    with AtomicOutput(out, binary=True) as fh:
+        pq.write_table(pa.Table.from_arrays(arrays, schema=schema), fh)
 
 
 def is_parquet(out: str | Path) -> bool:
     """Whether the table goes to ``out`` as Parquet (a ``.parquet`` name), not CSV."""
-    return str(out).endswith(".parquet")
+    return str(out).lower().endswith(".parquet")
+
+
+def is_table(path: str | Path) -> bool:
+    """Whether an existing file is a table :func:`write_table` wrote (its CSV header, or
+    Parquet's magic bytes): one an earlier run left among the logs may be replaced."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(",".join(COLUMNS)) + 2)
+    except OSError:
+        return False
+    return head.startswith(b"PAR1") or head.rstrip(b"\r\n") == ",".join(COLUMNS).encode()
 
 
 def write_table(rows: Sequence[dict[str, Any]], out: str | Path) -> None:

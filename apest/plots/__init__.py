@@ -6,9 +6,14 @@ imports matplotlib (the ``plot`` extra), and only when a figure is drawn.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from apest.extras import require
+from apest.io.atomic import AtomicOutput
+
+#: what a figure's name may end in, and the format each gives
+FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
 
 
 def pyplot() -> Any:
@@ -16,3 +21,11 @@ def pyplot() -> Any:
     matplotlib = require("matplotlib", "plot")
     matplotlib.use("Agg")
     return require("matplotlib.pyplot", "plot")
+
+
+def save(fig: Any, out: str | Path, dpi: int) -> None:
+    """Write ``fig`` to ``out`` whole or not at all, in the format its name ends in
+    (:data:`FORMATS`; PNG for any other name)."""
+    fmt = FORMATS.get(Path(out).suffix.lower(), "png")
+    with AtomicOutput(out, binary=True) as fh:
+        fig.savefig(fh, format=fmt, dpi=dpi)

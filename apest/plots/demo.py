@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from apest.plots import pyplot
+from apest.plots import pyplot, save
 from apest.sim.engine import T0  # the simulator's log starts here
 
 COLOURS = {"FL": "tab:blue", "FR": "tab:orange", "RL": "tab:green", "RR": "tab:red"}
@@ -124,5 +124,5 @@ def plot(
     ax3.legend(loc="upper right", fontsize=9, ncol=2)
     ax3.grid(alpha=0.3)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    fig.savefig(path, dpi=90)
+    save(fig, path, dpi=90)
     plt.close(fig)

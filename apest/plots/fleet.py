@@ -15,11 +15,11 @@ from pathlib import Path
 from typing import Any
 
 from apest.fleet.run import FleetResult
-from apest.plots import pyplot
+from apest.plots import pyplot, save
 
 
 def plot_fleet(result: FleetResult, out: str | Path) -> None:
-    """Write the fleet figure as a PNG."""
+    """Write the fleet figure (PNG, SVG or PDF, by the name's ending)."""
     plt = pyplot()
 
     rows = [r for r in result.rows if r["estimate_bar"] != ""]
@@ -60,7 +60,7 @@ def plot_fleet(result: FleetResult, out: str | Path) -> None:
     hx.set_ylabel("wheels")
     hx.set_title("distribution of all estimates")
     hx.grid(alpha=0.3)
-    fig.savefig(out, dpi=110)
+    save(fig, out, dpi=110)
     plt.close(fig)
 
 

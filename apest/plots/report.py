@@ -19,7 +19,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from apest.plots import pyplot
+from apest.plots import pyplot, save
 
 #: marker and colour per rejection reason (others get the last style)
 _REASON_STYLE: dict[str, tuple[str, str]] = {
@@ -47,7 +47,7 @@ def _times(report: dict[str, Any]) -> list[float]:
 def plot_report(
     report: dict[str, Any], out: str | Path, *, title: str | None = None
 ) -> dict[str, dict[str, int]]:
-    """Write the per-wheel figure of a replay report as a PNG (matplotlib Agg).
+    """Write the per-wheel figure of a replay report: PNG, SVG or PDF (matplotlib Agg).
 
     Returns what each panel shows: ``{"FL": {"observations": 4, "rejected": 12}, ...}``.
     """
@@ -139,6 +139,6 @@ def plot_report(
     )
     legend_rows = math.ceil(len(handles) / 4)
     fig.tight_layout(rect=(0, 0.035 * legend_rows + 0.01, 1, 1))
-    fig.savefig(out, dpi=110)
+    save(fig, out, dpi=110)
     plt.close(fig)
     return drawn

@@ -103,12 +103,18 @@ def _static_loads(mass_kg: float, front_share: float) -> tuple[float, float, flo
 
 
 def simulate(
-    sc: Scenario, seed: int, duration_s: float | None = None, *, holdout: bool = False
+    sc: Scenario,
+    seed: int,
+    duration_s: float | None = None,
+    *,
+    holdout: bool = False,
+    t0: float = T0,
 ) -> Run:
     """Run ``sc`` with ``seed`` for ``duration_s`` (default: the scenario's).
 
     ``holdout`` draws from the seed's holdout stream and widens the scenario's ranges
-    (:mod:`apest.sim.holdout`): trucks no ordinary seed gives.
+    (:mod:`apest.sim.holdout`): trucks no ordinary seed gives. ``t0`` is the log's first
+    stamp (epoch seconds; :data:`T0` by default): the same truck on another day.
     """
     if holdout:
         sc = holdout_scenario(sc)
@@ -280,11 +286,11 @@ def simulate(
     }
     frames = None
     if chain.bus is None:
-        ticks = T0 + np.arange(n) * DT
+        ticks = t0 + np.arange(n) * DT
         jitter = r_meas.uniform(-JITTER_S, JITTER_S, size=(len(INPUT_MESSAGES), n))
         stamps = ticks[None, :] + np.array(OFFSETS_S)[:, None] + jitter
     else:
-        frames = schedule(chain.bus, n, len(INPUT_MESSAGES), T0, DT, chain_rngs["bus"])
+        frames = schedule(chain.bus, n, len(INPUT_MESSAGES), t0, DT, chain_rngs["bus"])
         stamps = frames.stamps
     episodes = tuple(e for e in driver.episodes if e.end_tick >= 0)
     return Run(

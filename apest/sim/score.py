@@ -40,7 +40,7 @@ TOLERANCE_BAR = 0.05
 EVENT_SLACK_S = 0.5
 #: the grid on which the estimate in force is compared with the truth (s)
 IN_FORCE_STEP_S = 1.0
-#: the simulator's logs start here (apest.sim.engine.T0)
+#: the simulator's logs start here (apest.sim.engine.T0), unless the truth's ``start_t`` says
 LOG_START = 1_700_000_000.0
 
 
@@ -184,7 +184,7 @@ def score_wheel(
     score.events_to_tolerance = events_to_tolerance(after, truth_bar, tol)
     duration = truth.get("duration_s")
     if duration is not None:
-        end = LOG_START + float(duration)
+        end = float(truth.get("start_t", LOG_START)) + float(duration)
         window = (end - float(duration) / 3.0, end)
         score.late_error, score.late_coverage = in_force_error(truth, wheel, report_wheel, *window)
     return score
