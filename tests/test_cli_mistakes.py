@@ -193,6 +193,7 @@ CASES = [
     c("fleet-plot-no-dir", "fleet logs --out f.csv --plot nodir/f.png", says="no such directory"),
     c("fleet-out-is-mapping", "fleet logs --mapping map.csv --out map.csv", says="is the mapping"),
     c("fleet-out-is-dir", "fleet logs --out adir", says="must end in .csv"),
+    c("fleet-plot-stdout", "fleet logs --out - --plot -", says="--plot -: this output cannot go"),
     c("fleet-jobs-zero", "fleet logs --out f.csv --jobs 0", says="--jobs must be >= 1"),
     c("fleet-config-typo", "fleet logs --out f.csv --config typo.toml", says="estimator.profle"),
     # -- simulate
@@ -261,6 +262,7 @@ OK_CASES = [
         stdin="drive.log",
         makes=("s.json",),
     ),
+    Case("fleet-csv-to-stdout", ("fleet", "logs", "--out", "-"), 0, one_line=False),
     Case(
         "out-log-devnull",
         ("replay", "drive.log", "-q", "--out-log", "/dev/null"),

@@ -37,7 +37,8 @@ def register(sub: Any) -> None:
         "--out",
         required=True,
         metavar="FLEET.csv",
-        help="the table to write: CSV, or Parquet if the name ends in .parquet",
+        help="the table to write: CSV (.csv), or Parquet if the name ends in .parquet; "
+        "- writes the CSV to stdout",
     )
     p.add_argument("--jobs", "-j", type=int, default=1, help="parallel vehicles (processes)")
     add_config(p)
@@ -120,7 +121,9 @@ def run(args: argparse.Namespace) -> int:
     # what the run will write and need, before hours of replay, not after
     check_outputs(
         [
-            Output("--out", args.out, (".csv", ".parquet"), "apest fleet writes a table"),
+            Output(
+                "--out", args.out, (".csv", ".parquet"), "apest fleet writes a table", stdout=True
+            ),
             Output("--plot", args.plot, tuple(FORMATS), "a figure"),
         ],
         [
@@ -166,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     elif not result.rows:
         print("apest fleet: no vehicle could be replayed", file=sys.stderr)
     write_table(result.rows, args.out)
-    if not args.quiet:
+    if not args.quiet and args.out != "-":  # with -, stdout carries the table alone
         vehicles = len({r["vehicle"] for r in result.rows})
         n_flag = sum(1 for r in result.rows if flagged(r))
         print(
@@ -174,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
             f"{n_flag} flagged (> {result.threshold_bar} bar off, or > {result.drift_bar} "
             f"bar per 30 days); {_count(len(result.problems), 'file')} skipped -> {args.out}"
         )
-    if args.plot:  # last: without matplotlib, the table and the summary are out already
+    if args.plot:  # last: the table and the summary are out already
         from apest.plots.fleet import plot_fleet
 
         plot_fleet(result, args.plot)
