@@ -21,6 +21,7 @@ import importlib
 import os
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 from typing import NoReturn
 
@@ -109,8 +110,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from apest.extras import MissingExtra
     from apest.io.atomic import OutputError
 
-    if args.command != "run":  # the daemon handles SIGTERM itself (it saves its state)
-        signal.signal(signal.SIGTERM, _terminated)
+    # the daemon handles SIGTERM itself (it saves its state); signals are the main thread's
+    previous = None
+    if args.command != "run" and threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminated)
     try:
         code = int(args.func(args))
         sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
@@ -124,3 +127,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
