@@ -131,9 +131,7 @@ def test_reload_applies_publishing_changes_and_keeps_the_state(tmp_path: Path) -
 class FlakyBus(can.BusABC):  # type: ignore[misc]
     """A virtual bus whose send fails with ``code`` while ``failing`` is set."""
 
-    def __init__(
-        self, channel: str, failing: threading.Event, code: int = 105, **kw: Any
-    ) -> None:
+    def __init__(self, channel: str, failing: threading.Event, code: int = 105, **kw: Any) -> None:
         self._inner = can.Bus(interface="virtual", channel=channel, **kw)
         self._failing = failing
         self._code = code

@@ -142,7 +142,11 @@ def test_frames_that_are_not_data_are_counted_by_kind_and_never_decoded(
     assert health["frames"]["fd_frames"] == 1 and health["decode"]["short_dlc"] == 1
     assert health["tick_ms_p99"] >= health["tick_ms_p50"] >= 0
     # the wheel speed never became a sample
-    assert math.isnan(run.daemon.engine.estimator.store.values[run.daemon.engine.estimator.store.index["speed_FL"]])
+    assert math.isnan(
+        run.daemon.engine.estimator.store.values[
+            run.daemon.engine.estimator.store.index["speed_FL"]
+        ]
+    )
 
 
 def test_a_save_killed_midway_leaves_the_old_file_and_its_temporary_is_removed(

@@ -52,3 +52,18 @@ def lock_offset_s(args: argparse.Namespace) -> float | None:
     """``--lock-offset-ms`` in seconds, or None when not given."""
     ms = args.lock_offset_ms
     return None if ms is None else ms / 1000.0
+
+
+#: what ``--out-log`` and ``apest simulate --out`` may be named: candump ``-l`` logs
+LOG_SUFFIXES = (".log", ".txt", ".candump", "")
+
+
+def config_inputs(path: str | None, config: object | None = None) -> list[tuple[str, str]]:
+    """A command's configuration file and the DBC files it names, as inputs that no
+    output may overwrite (:func:`apest.io.atomic.check_outputs`)."""
+    from apest.config import Config
+
+    out = [] if path is None else [("the configuration", path)]
+    if isinstance(config, Config):
+        out += [("the DBC", str(p)) for p in config.dbc_paths()]
+    return out

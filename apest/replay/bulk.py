@@ -39,7 +39,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import TextIO, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,9 +48,10 @@ from apest.config import Config
 from apest.core.event import EventResult
 from apest.core.resample import BlockState, place, resample_block
 from apest.engine import Engine
+from apest.io.atomic import AtomicOutput, is_stdio
 from apest.io.bulkcandump import CHUNK_BYTES, Chunk, iter_chunks
-from apest.io.bulkdecode import decode_message, selected, supported
-from apest.io.codec import EFF_FLAG, DecodeCounters
+from apest.io.bulkdecode import MessageIndex, decode_message, selected, supported
+from apest.io.codec import DecodeCounters
 from apest.io.frames import Frame
 from apest.io.logformats import BadLine, detect_format, iter_log
 from apest.io.logformats.textio import decompressed_size
@@ -67,11 +68,9 @@ class _Filler:
 
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
-        self.messages = engine.input_messages
+        self.lookup = MessageIndex(engine.decoder)
+        self.messages = self.lookup.messages
         self._index = {id(d): m for m, d in enumerate(self.messages)}
-        self._known: dict[int, int] = {}
-        self._ids = np.zeros(0, dtype=np.int64)  # the ids of _known, sorted
-        self._table = np.zeros(0, dtype=np.int64)  # their message indices
         n = engine.input_width
         self.values = np.full(n, np.nan)  # the store after the frames so far
         self.times = np.full(n, -np.inf)
@@ -99,7 +98,7 @@ class _Filler:
         """Per frame: its message (-1: no input), whether the decoder refuses it whole (a
         CAN FD frame of a classic message or the reverse, too short), whether it writes
         the tick rule's anchor, and whether it is CAN FD against its message."""
-        msg = self._message_of(chunk)
+        msg = self.lookup.of(chunk.can_id, chunk.extended)
         mismatch = (msg >= 0) & (chunk.fd != self.is_fd[msg])
         short = (msg >= 0) & ~mismatch & (chunk.dlen < self.lengths[msg])
         skip = short | mismatch
@@ -108,32 +107,6 @@ class _Filler:
             rows = np.flatnonzero(anchor)
             anchor[rows] = selected(self.anchor_sig, chunk.payload[rows])
         return msg, skip, anchor, mismatch
-
-    def _message_of(self, chunk: Chunk) -> NDArray[np.int64]:
-        """Index into :attr:`messages` of each frame; -1 for unknown ids.
-
-        Ids met before (11-bit and 29-bit apart: :func:`~apest.io.codec.frame_key`) are
-        mapped by bisection in a sorted table; only new ones go through the decoder's
-        lookup (PGN and source-address rules included).
-        """
-        keys = chunk.can_id | np.where(chunk.extended, EFF_FLAG, 0)
-        pos = np.searchsorted(self._ids, keys)
-        if not (pos < len(self._ids)).all() or not (self._ids[pos] == keys).all():
-            for key in np.unique(keys).tolist():
-                self._index_of(key)
-            self._ids = np.array(sorted(self._known), dtype=np.int64)
-            self._table = np.array([self._known[i] for i in self._ids.tolist()], dtype=np.int64)
-            pos = np.searchsorted(self._ids, keys)
-        out: NDArray[np.int64] = self._table[pos] if len(keys) else np.zeros(0, dtype=np.int64)
-        return out
-
-    def _index_of(self, key: int) -> int:
-        """The message a frame key decodes as (its index), or -1; cached per key."""
-        m = self._known.get(key)
-        if m is None:
-            dec = self.engine.lookup(key & ~EFF_FLAG, bool(key & EFF_FLAG))
-            m = self._known[key] = -1 if dec is None else self._index[id(dec)]
-        return m
 
     def fill(
         self,
@@ -330,7 +303,7 @@ def replay_with(
     """Replay a log through a given engine (fresh, or with a restored learned state);
     ``until``: see :meth:`Engine.finish`."""
     path = log_file(path)
-    if not engine_supported(engine):  # the same result, frame by frame
+    if not engine_supported(engine) or is_stdio(path):  # the same result, frame by frame
         t0 = time.perf_counter()
         res, span = replay_with_engine(
             engine,
@@ -347,7 +320,8 @@ def replay_with(
     filler = _Filler(engine)
     result = ReplayResult(report={})
     source, size = chunks_of(path, fmt, chunk_bytes)
-    out: TextIO | None = open(out_log, "w", encoding="ascii") if out_log else None  # noqa: SIM115
+    out_file = AtomicOutput(out_log, encoding="ascii", compress=True) if out_log else None
+    out: TextIO | None = None if out_file is None else cast(TextIO, out_file.file)
     sink = TickSink(result, out, config.can.channel, on_event)
     bar = Progress(size, enabled=None if progress else False)
     t0 = time.perf_counter()
@@ -454,12 +428,17 @@ def replay_with(
             bar.update(done)
         filler.finish(engine)
         sink.take(engine.finish(until))
+    except BaseException:
+        if out_file is not None:
+            out_file.abort()  # no half-written file; the old one, if any, stays
+        raise
     finally:
         bar.close()
-        if out is not None:
-            out.close()
-    finish_result(result, path, config, engine, engine.core_ticks - ticks0, t0)
+        if out_file is not None:
+            out_file.commit()
     span = (lo, hi) if result.frames else None
+    result.span = span
+    finish_result(result, path, config, engine, engine.core_ticks - ticks0, t0)
     return FastRun(result, engine, span, spent)
 
 
@@ -485,7 +464,7 @@ def fast_replay_log(
     given, receives the seconds per stage (see :class:`FastRun`).
     """
     engine = Engine(config)
-    if trace or strict or not engine_supported(engine):
+    if trace or strict or not engine_supported(engine) or is_stdio(path):
         return replay_log(
             path,
             config,

@@ -14,12 +14,13 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, cast
 
 from apest.config import Config
 from apest.core.event import EventResult
 from apest.engine import Engine
-from apest.io.logformats import BadLine, iter_log
+from apest.io.atomic import AtomicOutput, is_stdio
+from apest.io.logformats import BadLine, iter_log, read_stdin
 from apest.replay.progress import Progress
 from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, finish_result
 from apest.replay.ticks import TickSink
@@ -74,8 +75,11 @@ def _estimate_lines(path: Path) -> int:
 
 
 def log_file(path: str | Path) -> Path:
-    """``path``, if it is a file to replay; else the error that says what it is."""
+    """``path``, if it is a file to replay (or ``-``, standard input); else the error
+    that says what it is."""
     path = Path(path)
+    if is_stdio(path):
+        return path
     if path.is_dir():
         raise IsADirectoryError(
             f"{path} is a directory, not a log file (apest fleet replays directories)"
@@ -128,7 +132,13 @@ def replay_with_engine(
     config = engine.config
     result = ReplayResult(report={})
     tracer = _Trace(engine) if trace else None
-    out: TextIO | None = open(out_log, "w", encoding="ascii") if out_log else None  # noqa: SIM115
+    if is_stdio(path):  # a pipe: its format told from its first lines, its length unknown
+        result.log_format, items = read_stdin(fmt)
+        progress = False
+    else:
+        items = iter_log(path, fmt)
+    out_file = AtomicOutput(out_log, encoding="ascii", compress=True) if out_log else None
+    out: TextIO | None = None if out_file is None else cast(TextIO, out_file.file)
     bar = Progress(_estimate_lines(path), unit=" lines", enabled=None if progress else False)
     t0 = time.perf_counter()
     ticks0 = engine.core_ticks
@@ -141,7 +151,7 @@ def replay_with_engine(
 
     try:
         n_items = 0
-        for item in iter_log(path, fmt):
+        for item in items:
             n_items += 1
             if type(item) is BadLine:
                 if item.category == "meta":  # headers and comments of ASC, TRC, CSV
@@ -162,10 +172,15 @@ def replay_with_engine(
             if not n_items & 0x3FFF:
                 bar.update(n_items)
         take(engine.finish(until))
+    except BaseException:
+        if out_file is not None:
+            out_file.abort()  # no half-written file; the old one, if any, stays
+        raise
     finally:
         bar.close()
-        if out is not None:
-            out.close()
+        if out_file is not None:
+            out_file.commit()
+    result.span = (lo, hi) if result.frames else None
     finish_result(result, path, config, engine, engine.core_ticks - ticks0, t0)
     if tracer is not None:
         result.trace = tracer.arrays()
