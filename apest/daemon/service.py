@@ -25,7 +25,13 @@ from typing import Any
 
 from apest import __version__
 from apest.config import Config, ConfigError, load_config, with_lock_offset
-from apest.daemon.bus import BusFactory, BusLink, python_can_factory, receive_filters
+from apest.daemon.bus import (
+    RECEIVE_PER_TICK,
+    BusFactory,
+    BusLink,
+    python_can_factory,
+    receive_filters,
+)
 from apest.daemon.clock import Clock, Durations
 from apest.daemon.guard import OutputGuard
 from apest.daemon.health import HEALTH_EVERY_S, HealthReporter
@@ -223,8 +229,8 @@ class Daemon:
             due = ticker.deadline()
             link.wait(IDLE_WAIT_S if due is None else min(IDLE_WAIT_S, due - clock.wall()))
             t0 = clock.monotonic()
-            link.receive()
-            cycle = ticker.cycle()
+            drained = link.receive() < RECEIVE_PER_TICK
+            cycle = ticker.cycle(drained)
             if cycle.frames:
                 self._send(cycle.frames)
             if cycle.events:

@@ -127,8 +127,12 @@ class Ticker:
             return None
         return rule.last_anchor + self.dt - EARLY_S + self._offset
 
-    def cycle(self) -> Cycle:
-        """Feed what was received, run the ticks that are due, and say what to send."""
+    def cycle(self, drained: bool = True) -> Cycle:
+        """Feed what was received, run the ticks that are due, and say what to send.
+
+        ``drained``: the bus link read everything the socket held. If it did not (a
+        flood, or the daemon far behind), no tick is run on the clock: the frames still
+        queued may belong before it."""
         wall, mono = self.clock.wall(), self.clock.monotonic()
         out = Cycle()
         engine = self.engine
@@ -144,7 +148,7 @@ class Ticker:
                 self._take(ticks, out, wall - stamp, mono)
         self._follow_stamps(low, wall, mono)
         now = self.stamp_now(wall)
-        ticks = engine.due(now, self.grace)
+        ticks = engine.due(now, self.grace) if drained else None
         if ticks:
             self._take(ticks, out, now - ticks[0].t - self.grace, mono)
         if engine.rule.late > self._late_seen:
