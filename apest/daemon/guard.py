@@ -32,6 +32,7 @@ from collections import deque
 from collections.abc import Iterable
 from typing import Any
 
+from apest.config import Config
 from apest.daemon.bus import BusFault
 
 #: while a bus outage lasts, one ``bus_error`` line per this many seconds
@@ -73,6 +74,13 @@ class OutputGuard:
         self._outage_logged_at = -math.inf
         self._outage_unlogged = 0
         self._last_fault_t = -math.inf
+
+    @classmethod
+    def of(cls, log: Any, channel: str, config: Config, own_ids: Iterable[int]) -> OutputGuard:
+        """The guard for a configuration: it listens 1.5 periods of its slowest output."""
+        out = config.output
+        slowest = 1.0 / min(out.estimate_rate_hz, out.status_rate_hz)
+        return cls(log, channel, 1.5 * slowest, own_ids)
 
     def opened(self, now: float) -> None:
         """The bus is open for the first time: the listen window starts."""

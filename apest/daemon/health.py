@@ -6,7 +6,11 @@ how much every counter moved (frames by kind, decoding, bus faults, sent and
 dropped frames, frames held back), plus the totals. docs/operations.md explains
 each field.
 
->>> from apest.daemon.clock import Durations
+>>> from apest.daemon.bus import BusLink
+from apest.daemon.clock import Durations
+from apest.daemon.guard import OutputGuard
+from apest.daemon.inbox import Inbox
+from apest.engine import Engine
 >>> class Log:
 ...     def info(self, event, **kw): print(event, kw["ticks"], kw["sent"], kw["tick_ms_p99"])
 >>> d = Durations()
@@ -21,7 +25,11 @@ from __future__ import annotations
 
 from typing import Any
 
+from apest.daemon.bus import BusLink
 from apest.daemon.clock import Durations
+from apest.daemon.guard import OutputGuard
+from apest.daemon.inbox import Inbox
+from apest.engine import Engine
 
 #: seconds between periodic ``health`` reports (SIGUSR1 asks for one at once)
 HEALTH_EVERY_S = 600.0
@@ -67,3 +75,23 @@ class HealthReporter:
             totals={**counts, "ticks": d.count},
         )
         self.start(t, counts)
+
+
+def health_counts(
+    engine: Engine, inbox: Inbox, link: BusLink, guard: OutputGuard
+) -> dict[str, Any]:
+    """Every counter a ``health`` report shows (the report gives their change)."""
+    c = engine.counters()
+    return {
+        "core_ticks": c.core_ticks,
+        "overruns": engine.overruns,
+        "late_frames": c.late_frames,
+        "frames": inbox.counts(),
+        "kernel_dropped": link.kernel_dropped,
+        "decode": c.decode,
+        "bus_errors": engine.bus_errors,
+        "sent": link.sent,
+        "send_dropped": link.send_dropped,
+        "held_frames": guard.held_frames,
+        "foreign_frames": guard.foreign_frames,
+    }

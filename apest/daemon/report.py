@@ -72,7 +72,7 @@ class Reporter:
 
     def wheels(self, engine: Engine) -> None:
         """Log ``estimate_updated`` for wheels whose estimate count or state changed."""
-        for w in engine.estimator.wheels:
+        for w in engine.wheels:
             key = (w.filter.count, int(w.state))
             if self._wheel_state.get(w.name) != key:
                 known = w.name in self._wheel_state
@@ -126,10 +126,10 @@ def status_line(
     """
     parts = [
         f"{w.name} {w.state.label} {w.filter.estimate:.3f} bar n={w.filter.count}"
-        for w in engine.estimator.wheels
+        for w in engine.wheels
     ]
     health = f"overruns={engine.overruns} bus_errors={engine.bus_errors}"
-    health += f" decode_errors={engine.decoder.counters.errors}"
+    health += f" decode_errors={engine.decode_counters.errors}"
     if stale:
         health += " stale=" + ",".join(group_names(stale))
     if not bus_open:

@@ -34,7 +34,7 @@ from apest.daemon.bus import (
 )
 from apest.daemon.clock import Clock, Durations
 from apest.daemon.guard import OutputGuard
-from apest.daemon.health import HEALTH_EVERY_S, HealthReporter
+from apest.daemon.health import HEALTH_EVERY_S, HealthReporter, health_counts
 from apest.daemon.inbox import Inbox
 from apest.daemon.inject import ENV as INJECT_ENV
 from apest.daemon.inject import fit_error_hook, parse_faults
@@ -103,12 +103,9 @@ class Daemon:
         self.fingerprint = fingerprint(self.config)
         self.state_dir = resolve_state_dir(options.state_dir, self.config, env)
         try:
-            self.state_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise DaemonError(f"state directory {self.state_dir}: {exc.strerror or exc}") from None
-        if not os.access(self.state_dir, os.W_OK | os.X_OK):
-            raise DaemonError(f"state directory {self.state_dir}: not writable")
-        self.state = StateFile(self.state_dir)
+            self.state = StateFile.open(self.state_dir)
+        except ValueError as exc:
+            raise DaemonError(str(exc)) from None
         self.state.pause_s = self.faults.get("save_pause_s", 0.0)
         self.clock = clock or Clock()
         self.inbox = Inbox(self.clock.wall)
@@ -122,12 +119,9 @@ class Daemon:
         self.link = BusLink(factory, receive_filters(e), self.inbox)
         self.notifier = notifier if notifier is not None else SystemdNotifier()
         self.reporter = Reporter(self.log)
-        out = self.config.output
-        listen = options.listen_s
-        listen_s = (
-            listen if listen is not None else 1.5 / min(out.estimate_rate_hz, out.status_rate_hz)
-        )
-        self.guard = OutputGuard(self.log, options.channel, listen_s, e.encoder.output_ids)
+        self.guard = OutputGuard.of(self.log, options.channel, self.config, e.encoder.output_ids)
+        if options.listen_s is not None:
+            self.guard.listen_s = options.listen_s
         self.ticker = Ticker(
             e,
             self.inbox,
@@ -286,19 +280,7 @@ class Daemon:
         self.guard.fault(fault, self.clock.monotonic())
 
     def _counts(self) -> dict[str, Any]:
-        e, c = self.engine, self.engine.counters()
-        return {
-            "core_ticks": c.core_ticks,
-            "overruns": e.overruns,
-            "late_frames": c.late_frames,
-            "frames": self.inbox.counts(),
-            "decode": c.decode,
-            "bus_errors": e.bus_errors,
-            "sent": self.link.sent,
-            "send_dropped": self.link.send_dropped,
-            "held_frames": self.guard.held_frames,
-            "foreign_frames": self.guard.foreign_frames,
-        }
+        return health_counts(self.engine, self.inbox, self.link, self.guard)
 
     def _save(self, why: str, *, background: bool) -> None:
         if self._saver is None:

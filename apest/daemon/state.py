@@ -124,6 +124,18 @@ class StateFile:
         #: long with half of the temporary file written, so a kill lands mid-save
         self.pause_s = 0.0
 
+    @classmethod
+    def open(cls, directory: Path) -> StateFile:
+        """The state file in ``directory``, created if missing; ValueError naming the
+        directory if apest cannot create it or write there."""
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"state directory {directory}: {exc.strerror or exc}") from None
+        if not os.access(directory, os.W_OK | os.X_OK):
+            raise ValueError(f"state directory {directory}: not writable")
+        return cls(directory)
+
     def remove_temporaries(self) -> list[str]:
         """Delete the temporary files of saves that never finished; return their names."""
         removed = []

@@ -3,7 +3,7 @@
 One row per vehicle and wheel (:mod:`apest.fleet.table`). A vehicle's logs
 (:mod:`apest.fleet.discover`) are replayed in time order (of their first frame),
 each through a fresh engine that resumes the learned state the previous log left
-(``Estimator.state_dict`` / ``restore``), as the daemon resumes its saved state
+(``Engine.learned_state`` / ``restore``), as the daemon resumes its saved state
 after a restart; so every log keeps its own tick grid, and a gap between logs
 counts as what it is, the inputs going stale. A file that cannot be replayed, or
 holds no input frame, is reported in one line and skipped: the vehicle goes on
@@ -69,7 +69,7 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
         try:
             engine = Engine(config)
             if state is not None:
-                engine.estimator.restore(state)
+                engine.restore(state)
             run = replay_with(engine, p)
         except Exception as exc:  # never fatal: say which file and why, go on
             res.problems.append((p, f"{type(exc).__name__}: {exc}"))
@@ -87,7 +87,7 @@ def replay_vehicle(job: VehicleJob) -> VehicleResult:
         if not report["decode"]["decoded"]:
             res.problems.append((p, "no input frame (none of the configured messages decoded)"))
             continue
-        state = engine.estimator.state_dict()
+        state = engine.learned_state()
         last = report
         res.logs += 1
         if run.span is not None:

@@ -120,7 +120,7 @@ def build_report(
 ) -> dict[str, Any]:
     """The replay report of docs/interface.md: the wheels, counters, bad lines, rules."""
     wheels: dict[str, Any] = {}
-    for w in engine.estimator.wheels:
+    for w in engine.wheels:
         obs = [e for e in result.events if e.wheel == w.name and e.accepted]
         rej = [e for e in result.events if e.wheel == w.name and not e.accepted]
         wheels[w.name] = {

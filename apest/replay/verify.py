@@ -13,20 +13,22 @@ to it, published no later than the daemon sent it, no earlier than the one
 matched before, and at most ``lag_s`` before it (the daemon catches up after a
 stall and then sends only its newest frames, so it may skip some). While the
 core idles (no wheel-speed frames) the daemon repeats its last frames; those are
-matched to the replay's last. A frame that matches nothing is a difference: its
+matched to the replay's last, and those before the first tick to what the engine
+held at the start. A frame that matches nothing is a difference: its
 time, its wheel, and what the daemon and the replay published then. The status
 frame is not compared: its tick overruns and bus errors are the live daemon's.
 
->>> m = Matcher([(1.0, b"a"), (2.0, b"b"), (3.0, b"b")], lag_s=2.0)
->>> m.match(1.004, b"a"), m.match(3.1, b"b"), m.match(3.2, b"c")
-(1.0, 2.0, None)
+>>> m = Matcher([(-math.inf, b"0"), (1.0, b"a"), (2.0, b"b"), (3.0, b"b")], lag_s=2.0)
+>>> m.match(0.5, b"0"), m.match(1.004, b"a"), m.match(3.1, b"b"), m.match(3.2, b"c")
+(-inf, 1.0, 2.0, None)
 >>> m.matched, m.differing
-(2, 1)
+(3, 1)
 """
 
 from __future__ import annotations
 
 import bisect
+import math
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,13 +136,15 @@ def verify_log(
         engine.restore(state)
     wheels = [w.name for w in engine.wheels]
     ids = dict(zip(engine.encoder.output_ids, [*wheels, "status"], strict=True))
+    # before its first tick the daemon already publishes (idle): what the engine holds
+    initial = dict(engine.estimate_frames())
     sent, last = _frames_of(path, set(ids), fmt)
     with tempfile.TemporaryDirectory(prefix="apest-verify-") as tmp:
         out = Path(tmp) / "replay.log"
         # the ticks the daemon ran on its clock once the inputs stopped, up to the end
         # of the recording, run too
         run = replay_with(engine, path, out_log=out, progress=progress, fmt=fmt, until=last)
-        ours: dict[int, list[tuple[float, bytes]]] = {i: [] for i in ids}
+        ours = {i: [(-math.inf, initial[i])] if i in initial else [] for i in ids}
         for chunk in iter_chunks(out):
             for t, c, p in zip(chunk.t.tolist(), chunk.can_id.tolist(), chunk.payload.tolist(),
                                strict=True):  # fmt: skip
