@@ -36,15 +36,15 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for profile in ("thesis", "default"):
         engine = Engine(load_config(profile=profile))
-        tick, on_frame = engine.estimator.tick, engine.on_frame
+        tick, feed = engine.estimator.tick, engine.feed
         pc = time.perf_counter_ns
         durs: list[int] = []
         for k in range(len(frames) // 4):
             for f in frames[4 * k : 4 * k + 4]:
-                on_frame(f.can_id, f.data, f.t)  # type: ignore[union-attr]
+                feed(f.can_id, f.data, f.t)  # type: ignore[union-attr]
             t = frames[4 * k + 3].t + 0.001  # type: ignore[union-attr]
             t0 = pc()
-            tick(t)
+            tick(t)  # the estimator's tick alone, on the store the frames left
             durs.append(pc() - t0)
         durs.sort()
         p90, p99 = (quantile_us(durs, q) for q in (0.9, 0.99))

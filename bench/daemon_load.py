@@ -284,7 +284,7 @@ def host_figures(
     ticks = daemon.tick_times.values()[ticks0:]
     lat = recorder.latencies
     after_warmup = [s for s in rss if s[0] >= WARMUP_S]
-    c = daemon.engine.decoder.counters
+    c = daemon.engine.decode_counters
     figures: dict[str, Any] = {
         "duration_s": round(wall, 1),
         "python": platform.python_version(),

@@ -3,8 +3,8 @@
 One hour is simulated once (``apest simulate``'s scenario, cached under out/bench);
 the log is then read frame by frame (never held in memory) and fed to one
 :class:`~apest.engine.Engine` ``--hours`` times, each pass's timestamps shifted by
-its length, on the streaming replay's 10 ms ticks (:class:`~apest.replay.ticks.TickClock`,
-as ``apest replay --strict`` and the daemon tick it). VmRSS (/proc/self/status) is
+its length, through the engine's tick rule as the streaming replay and the daemon
+run it (:mod:`apest.tickrule`). VmRSS (/proc/self/status) is
 sampled at the start and after every simulated hour. Prints the samples, the
 least-squares slope in MB/h from hour 2 on (the warm-up left out), the peak
 (VmHWM) and the wall time. Prints figures; asserts nothing. The per-buffer check
@@ -35,7 +35,6 @@ from apest.engine import Engine
 from apest.io.frames import Frame
 from apest.io.logformats import iter_log
 from apest.replay.bulk import replay_with
-from apest.replay.ticks import TickClock
 
 
 def status_mb(key: str) -> float:
@@ -85,9 +84,7 @@ def main() -> None:
     t0, length = hour_span(path)
     config = load_config(profile=args.profile)
     engine = Engine(config)
-    dt = engine.config.estimator.dt
-    clock = TickClock(dt, math.ceil(engine.config.estimator.stale_after_s / dt) + 1)
-    on_frame, tick = engine.on_frame, engine.tick
+    feed = engine.feed
     how = "bulk replays, state carried" if args.fast else "one engine, streaming"
     print(f"long replay: {args.hours} x {path.name}, profile {args.profile}, {how}")
     gc.collect()
@@ -99,9 +96,9 @@ def main() -> None:
     start = time.perf_counter()
     for hour in range(1, args.hours + 1):
         if args.fast:
-            state = engine.estimator.state_dict()
+            state = engine.learned_state()
             engine = Engine(config)
-            engine.estimator.restore(state)
+            engine.restore(state)
             run = replay_with(engine, path)
             events += len(run.result.events)
             frames += run.result.frames
@@ -115,17 +112,14 @@ def main() -> None:
         for f in iter_log(path):
             if not isinstance(f, Frame):
                 continue
-            t = f.t + shift
-            for at in clock.ticks_before(t):
-                evs, _out = tick(at)
-                events += len(evs)
-            on_frame(f.can_id, f.data, t, f.extended, f.fd)
+            for tick in feed(f.can_id, f.data, f.t + shift, f.extended, f.fd) or ():
+                events += len(tick.events)
             frames += 1
         rss = status_mb("VmRSS")
         samples.append((hour, rss))
         print(f"| {hour} | {rss:.1f} | {events} | {time.perf_counter() - start:.0f} |", flush=True)
     wall = time.perf_counter() - start
-    ticks += clock.k
+    ticks += engine.core_ticks
     late = [(h, r) for h, r in samples if h >= 2]
     mb_per_h = slope([float(h) for h, _ in late], [r for _, r in late])
     # the engine's encoded-frame cache fills to its cap (4096 frames, ~0.3k new a
@@ -134,7 +128,7 @@ def main() -> None:
     half = [(h, r) for h, r in samples if h >= args.hours // 2]
     half_mb_per_h = slope([float(h) for h, _ in half], [r for _, r in half])
     peak = status_mb("VmHWM")
-    counts = [w.filter.count for w in engine.estimator.wheels]
+    counts = [w.filter.count for w in engine.wheels]
     print(
         f"slope from hour 2: {mb_per_h:+.3f} MB/h, from hour {args.hours // 2}: "
         f"{half_mb_per_h:+.3f} MB/h; peak (VmHWM) {peak:.1f} MB; "

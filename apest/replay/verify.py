@@ -10,8 +10,9 @@ version (openpilot's process replay does the same for its daemons).
 The bus carries no tick number, so each frame the daemon sent is matched, in
 order, to the earliest frame of the replay for the same wheel that is identical
 to it, published no later than the daemon sent it, no earlier than the one
-matched before, and at most ``lag_s`` before it (the daemon catches up after a
-stall and then sends only its newest frames, so it may skip some). While the
+matched before, and at most ``lag_s`` before it (a daemon that fell behind, an
+emulated one above all, sends its frames late; it catches up and then sends only
+its newest frames, so it may skip some). While the
 core idles (no wheel-speed frames) the daemon repeats its last frames; those are
 matched to the replay's last, and those before the first tick to what the engine
 held at the start. A frame that matches nothing is a difference: its
@@ -40,8 +41,10 @@ from apest.io.bulkcandump import iter_chunks
 from apest.io.codec import load_dbc
 from apest.replay.bulk import chunks_of, replay_with
 
-#: how far (s) a frame the daemon sent may come after the replay's frame it matches
-LAG_S = 2.0
+#: how far (s) a frame the daemon sent may come after the replay's frame it matches:
+#: about what its socket's buffer holds (apest.daemon.bus.RCVBUF, 12 s of the contract's
+#: inputs); a daemon further behind has lost frames anyway
+LAG_S = 15.0
 
 
 @dataclass
