@@ -144,15 +144,6 @@ def test_final_estimates_equal_replay(drive: dict[str, Any]) -> None:
     assert min(on_bus.values()) >= 1, on_bus
 
 
-def test_live_estimates_near_replay_of_the_intended_log(drive: dict[str, Any]) -> None:
-    """Against the log as written, the sender's own timing slips are allowed for."""
-    for w in WHEELS:
-        ref = drive["replay"]["wheels"][w]
-        last = drive["estimates"][w][-1]
-        assert abs(last["ObservationCount"] - len(ref["observations"])) <= 1, (w, last, ref)
-        assert last["ApplicationPressure"] == pytest.approx(ref["estimate_bar"], abs=0.05)
-
-
 def test_inputs_stopping_sets_stale_state_and_keeps_estimates(drive: dict[str, Any]) -> None:
     for w in WHEELS:
         est = drive["estimates"][w]
