@@ -369,3 +369,20 @@ def test_a_reload_with_the_same_configuration_loses_nothing(tmp_path: Path) -> N
     clock.t = more.t
     d.ticker.cycle()
     assert not any(w.stale for w in d.engine.wheels)
+
+
+def test_a_short_grace_runs_each_tick_on_the_clock_soon_after_its_time(tmp_path: Path) -> None:
+    """--tick-grace-ms 2: the tick runs 2 ms after its time, not at the next bus cycle."""
+    from apest.daemon.clock import Clock
+
+    clock = FakeClock(100.0)
+    d = Daemon(
+        DaemonOptions(interface="virtual", state_dir=str(tmp_path), tick_grace_s=0.002),
+        config=load_config(),
+        clock=Clock(clock.wall, clock.monotonic),
+    )
+    d.inbox.put(100.0, SPEEDS, bytes(8), True, False)
+    clock.t = 100.0035
+    assert d.ticker.cycle().ticks == 0 and d.ticker.deadline() == pytest.approx(100.004)
+    clock.t = 100.004
+    assert d.ticker.cycle().ticks == 1 and d.engine.rule.last_tick == 100.002

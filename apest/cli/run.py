@@ -46,6 +46,16 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     add_lock_offset(p)
+    p.add_argument(
+        "--tick-grace-ms",
+        type=float,
+        metavar="MS",
+        help="how long after a tick's time to wait for the frame that closes it before "
+        "the daemon's own clock runs the tick (default 50: the next bus cycle's frames "
+        "close it, so what the daemon computes is a replay's whatever the load; 2 publishes "
+        "about 7 ms sooner, and a frame the kernel delivers later than that is counted, "
+        "frames_late, and doubles the grace)",
+    )
     p.set_defaults(func=run_command)
 
 
@@ -95,6 +105,7 @@ def run_command(args: argparse.Namespace) -> int:
         config_path=args.config,
         state_dir=args.state_dir,
         lock_offset_s=lock_offset_s(args),
+        tick_grace_s=_grace(args.tick_grace_ms),
     )
     try:
         daemon = Daemon(options)
@@ -127,3 +138,14 @@ def run_command(args: argparse.Namespace) -> int:
         for s, h in previous.items():
             signal.signal(s, h)
     return 0
+
+
+def _grace(ms: float | None) -> float | None:
+    """``--tick-grace-ms`` in seconds; a bad value is a usage error."""
+    import math
+
+    if ms is None:
+        return None
+    if not (math.isfinite(ms) and 0.0 < ms <= 1000.0):
+        raise UsageError(f"--tick-grace-ms {ms:g}: must be more than 0 and at most 1000")
+    return ms / 1000.0

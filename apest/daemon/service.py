@@ -43,7 +43,7 @@ from apest.daemon.report import Reporter, status_line
 from apest.daemon.saver import StateSaver
 from apest.daemon.state import StateFile, differing_parts, fingerprint, resolve_state_dir
 from apest.daemon.state import restore as restore_state
-from apest.daemon.ticker import Ticker
+from apest.daemon.ticker import GRACE_S, Ticker
 from apest.engine import Engine
 from apest.logsetup import get_logger
 
@@ -69,6 +69,9 @@ class DaemonOptions:
     state_dir: str | None = None
     #: the tick rule's lock offset instead of the configuration's ``can.lock_offset_s``
     lock_offset_s: float | None = None
+    #: how long after a tick's time the daemon waits for the frame that closes it before
+    #: its own clock runs the tick (apest.daemon.ticker); None: GRACE_S, 50 ms
+    tick_grace_s: float | None = None
     #: seconds between STATUS= updates to systemd
     status_interval_s: float = 5.0
     #: after the bus opens, listen this long for another sender on apest's output ids
@@ -129,6 +132,7 @@ class Daemon:
             own_ids=self.guard.own_ids,
             on_foreign=self.guard.foreign,
             log=self.log,
+            grace_s=GRACE_S if options.tick_grace_s is None else options.tick_grace_s,
         )
         self.tick_times = Durations()
         self.health = HealthReporter(self.log, self.tick_times)
@@ -217,7 +221,9 @@ class Daemon:
             # queues meanwhile), then wait for a frame: the first one stamped after a
             # pending tick runs it; if none comes, the tick is run once it is due
             wall = clock.wall()
-            soon = ticker.next_frame()
+            soon, due = ticker.next_frame(), ticker.deadline()
+            if soon is not None and due is not None:
+                soon = min(soon, due)
             if soon is not None and soon > wall and stop.wait(min(soon - wall, IDLE_WAIT_S)):
                 break
             due = ticker.deadline()
