@@ -9,11 +9,13 @@ application pressure the lag would have pushed up.
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 import pytest
 
 from apest.core.lag import LagEstimator
+from apest.core.onset_design import first_order_lag
 from apest.core.onset_fit import fit_event
 from apest.core.params import OnsetParams
 
@@ -119,3 +121,75 @@ def test_the_fit_learns_a_lag_and_then_reads_the_application_pressure() -> None:
     assert first is not None and first > 0.45  # late by about rate x lag
     assert est.value == pytest.approx(0.06, abs=0.015)
     assert abs(fit.theta - 0.4) < abs(first - 0.4) / 3
+
+
+def force_lagged_event(
+    tau: float, theta: float, rate: float, seed: int, peak: float = 1.4
+) -> tuple[np.ndarray, ...]:
+    """As :func:`lagged_event`, but the brake's force builds up behind the hinge of the
+    pressure through a first-order lag ``tau`` (the torque's build-up, the ECU's speed
+    filter), the simulator's exact discretisation; the pressure ramps to ``peak``."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(700) * 0.01
+    p = np.clip(rate * (t - 3.0), 0.0, peak)
+    hinge = np.clip(p - theta, 0.0, None)
+    p = np.floor(p / 0.01) * 0.01  # as a frame carries it, floor-truncated
+    force = first_order_lag(hinge[:, None], np.full(t.size, 0.01), tau)[:, 0]
+    body = 60.0 - 3.6 * np.cumsum(0.8 * force) * 0.01
+    slipping = body * (1.0 - 0.01 * force)  # 1 % slip per bar of force, as a tyre slips
+    v = np.vstack([slipping, body]) + rng.normal(0.0, 0.01, (2, t.size))
+    return t, v, np.vstack([p, np.zeros_like(p)])
+
+
+def _theta(
+    model: Literal["delay", "force"], tau: float, rate: float, seed: int, peak: float = 1.4
+) -> float:
+    params = OnsetParams(method="fit", p_hi_bar=1.6, lag_model=model, min_window_s=0.8)
+    t, v, p = force_lagged_event(tau, 0.4, rate, seed, peak)
+    (fit, _) = fit_event(
+        t, v, p, np.array([True, False]), np.full(2, 0.4), params, lags=np.array([tau, 0.0])
+    )
+    assert fit is not None and fit.ok
+    return fit.theta
+
+
+def test_a_force_lag_read_as_one_reads_every_rate_alike() -> None:
+    """Issue 25: a first-order lag of the force taken as a delay of the pressure is right
+    on a slow ramp's asymptote, but not at the knee, and a fast application is mostly
+    knee. Taken as what it is, the lag is gone at every rate: the fit reads what it
+    reads of the same brake without it."""
+    for seed in range(3):
+        for rate, peak in ((1.0, 1.4), (2.0, 1.4), (4.0, 3.0), (8.0, 3.0)):
+            without = _theta("force", 0.0, rate, seed, peak)
+            assert abs(without - 0.4) < 0.025
+            assert _theta("force", 0.05, rate, seed, peak) == pytest.approx(without, abs=0.003)
+        slow, fast = _theta("delay", 0.05, 1.0, seed), _theta("delay", 0.05, 8.0, seed, 3.0)
+        assert slow - fast > 0.1  # as a delay: 0.1 bar lower at 8 bar/s than at 1
+
+
+def test_the_force_lag_is_learned_and_then_reads_the_application_pressure() -> None:
+    params = OnsetParams(method="fit", p_hi_bar=1.6, lag_probe_s=0.02, lag_model="force")
+    est = LagEstimator(probe_s=0.02)
+    for seed in range(12):
+        t, v, p = force_lagged_event(0.05, 0.4, 2.0 + seed % 3, seed)
+        (fit, _) = fit_event(
+            t, v, p, np.array([True, False]), np.full(2, 0.4), params,
+            lags=np.array([est.applied, 0.0]),
+        )  # fmt: skip
+        assert fit is not None and fit.ok
+        est.update(est.applied, fit.probe)
+    assert est.value == pytest.approx(0.05, abs=0.012)
+    assert abs(fit.theta - 0.4) < 0.015
+
+
+def test_the_lag_spread_starts_at_the_prior_and_shrinks() -> None:
+    est = LagEstimator(probe_s=0.02, prior_s=0.03)
+    assert est.spread == pytest.approx(0.03)
+    before = est.spread
+    for _ in range(5):
+        est.update(est.applied, parabola(est.applied, 0.04, 4000.0))
+        assert est.spread < before
+        before = est.spread
+    restored = LagEstimator(probe_s=0.02, prior_s=0.03)
+    restored.restore(est.state())
+    assert restored.spread == est.spread

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from onset_reference import dense_window, reference_fit
 
 from apest.core.dequantize import dequantize_rows
-from apest.core.onset_design import EventDesign, load_transfer
+from apest.core.onset_design import MIN_FORCE_LAG_S, EventDesign, first_order_lag, load_transfer
 from apest.core.onset_fit import WheelFit, _left_out, fit_event, fit_steps
 from apest.core.onset_scores import eliminate, full_fit, profile, whiten
 from apest.core.params import OnsetParams
@@ -385,3 +385,64 @@ def test_the_fast_fit_is_the_slow_reference(ev: tuple[tuple[Any, ...], dict[str,
             continue
         fine, ss = profiles[braked.index(j)]
         assert f.variance == pytest.approx(var, rel=_variance_tolerance(fine, ss, ss_min, err))
+
+
+# -- issue 25: the force's lag (F9) and the window of a fast application ------------------
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    steps=st.lists(st.floats(0.001, 0.05), min_size=1, max_size=300),
+    tau=st.floats(0.0, 0.2),
+    seed=st.integers(0, 1000),
+)
+def test_first_order_lag_is_the_recursion(steps: list[float], tau: float, seed: int) -> None:
+    """The chunked cumulative form gives the plain recursion y = b y + (1 - b) x."""
+    dt = np.array(steps)
+    x = np.random.default_rng(seed).normal(size=(dt.size, 3))
+    got = first_order_lag(x, dt, tau)
+    if tau < MIN_FORCE_LAG_S:
+        assert got is x
+        return
+    y = np.zeros(3)
+    for k in range(dt.size):
+        b = math.exp(-dt[k] / tau)
+        y = b * y + (1.0 - b) * x[k]
+        assert got[k] == pytest.approx(y, rel=1e-9, abs=1e-12)
+
+
+def test_a_long_gap_resets_nothing_and_overflows_nothing() -> None:
+    dt = np.array([0.01, 0.01, 30.0, 0.01, 0.01])  # a 30 s step: e^-30000 of decay
+    y = first_order_lag(np.ones((5, 1)), dt, 0.001)
+    assert np.all(np.isfinite(y)) and np.allclose(y[2:], 1.0)
+
+
+def _fast(rate: float, peak: float, seed: int = 1) -> dict[str, np.ndarray]:
+    """All four wheels on one fast ramp to ``peak``, held: speeds follow the model."""
+    rng = np.random.default_rng(seed)
+    dt = 0.01
+    t = 1_700_000_000.0 + np.arange(600) * dt
+    ramp = np.clip(rate * (t - t[0] - 3.0), 0.0, peak)
+    p = np.tile(np.floor(ramp / 0.05) * 0.05, (4, 1))
+    hinge = np.clip(ramp[None, :] - APP[:, None], 0.0, None)
+    body = 60.0 - 3.6 * np.cumsum(0.6 * hinge.sum(axis=0) / 4) * dt
+    speeds = body[None, :] * (1.0 - 0.01 * hinge) + 0.01 * rng.standard_normal((4, t.size))
+    return {"t": t, "v": speeds, "p": p}
+
+
+def test_a_fast_application_gets_a_window_long_enough_to_read_it() -> None:
+    """At 8 bar/s the pressure passes p_hi 0.15 s after the onsets: cut there, too little
+    lies above them; a window of at least 0.8 s from the rise reads them."""
+    ev = _fast(8.0, 3.0)
+    args = (ev["t"], ev["v"], ev["p"], np.ones(4, bool), np.full(4, 0.4))
+    cut = fit_event(*args, OnsetParams(method="fit", p_hi_bar=1.6))
+    assert any(f is not None and f.why == "too_little_above_onset" for f in cut)
+    long = fit_event(*args, OnsetParams(method="fit", p_hi_bar=1.6, min_window_s=0.8))
+    errors = []
+    for f, truth in zip(long, APP, strict=True):
+        assert f is not None and f.ok
+        errors.append(abs(f.theta - truth))
+        assert f.rate == pytest.approx(8.0, rel=0.3)  # the rise where it crossed theta
+    assert max(errors) < 0.04  # 5 ms at 8 bar/s, under one step of the 0.05 bar pressure
+    slow = fit_event(*args, OnsetParams(method="fit", p_hi_bar=1.6, min_window_s=0.8))
+    assert [f.theta for f in slow if f] == [f.theta for f in long if f]  # deterministic

@@ -78,6 +78,12 @@ class LagEstimator:
         v, z = self.value, self.dead_zone
         return 0.0 if abs(v) <= z else v - z if v > 0 else v + z
 
+    @property
+    def spread(self) -> float:
+        """One standard deviation of the learned lag (s): the summed curvature with the
+        prior's, as a Gaussian's precision."""
+        return 1.0 / math.sqrt(self._h + self.prior)
+
     def update(self, lag: float, probe: tuple[float, ...]) -> float:
         """Take one fit's probes (SS in noise variances at ``lag - d``, ``lag``,
         ``lag + d``); return the lag the next fit should use."""

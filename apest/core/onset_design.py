@@ -13,7 +13,10 @@ samples (F4):
 * body (F3), thesis eq. 29-30 integrated:
   wb vbar = wb (B0 + a0 t + S int(slope) + R int(T) - vbar/n sum_k K_k h_k - G sum_k int(h_k)),
 
-with ``wb`` the body stream's weight. Under braking the load moves forward, onto the
+with ``wb`` the body stream's weight. A brake's force builds up behind its pressure
+(the torque's own lag, the ECU's wheel-speed filter): with a force lag tau_k the hinge
+enters both streams through a first-order lag, L_k h_k with L_k y = h_k - tau_k dy/dt
+(F9, :func:`first_order_lag`). Under braking the load moves forward, onto the
 front axle and off the others, and a wheel's slip is its force over its load (F2'):
 with ``load_transfer`` each slip column's hinge is scaled per block by
 1 / (1 + c_k D), D the body's deceleration and c_k the wheel's load transfer
@@ -62,6 +65,52 @@ from apest.core.params import OnsetParams
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+
+
+#: a lag below this (s) is none: a twentieth of a 10 ms sample, whose response is the
+#: step itself to e^-20
+MIN_FORCE_LAG_S = 0.0005
+#: the first-order lag runs as a cumulative sum within chunks over which the decay
+#: stays below e^CHUNK_DECAY (well inside the float range), carrying the state across
+CHUNK_DECAY = 600.0
+
+
+def first_order_lag(x: FloatArray, dt: FloatArray, tau: float) -> FloatArray:
+    """(F9) Each column of ``x`` (samples first) through a first-order lag of ``tau`` s,
+    from rest: y_k = b_k y_(k-1) + (1 - b_k) x_k, b_k = exp(-dt_k / tau), with ``dt`` each
+    sample's step. That is the exact response to an input held over each step (the
+    simulator's torque lag, apest.sim.braketorque). A ``tau`` below
+    :data:`MIN_FORCE_LAG_S` returns ``x`` itself.
+
+    Within a chunk from sample s, with D_k the decay from s to k (sum of dt / tau),
+    y_k = exp(-D_k) (b_s y_(s-1) + sum_j exp(D_j) (1 - b_j) x_j): one cumulative sum per
+    chunk, chunks cut where D reaches :data:`CHUNK_DECAY`.
+
+    >>> y = first_order_lag(np.ones((4, 1)), np.full(4, 0.01), 0.01)
+    >>> y[:, 0].round(6).tolist()
+    [0.632121, 0.864665, 0.950213, 0.981684]
+    >>> first_order_lag(np.ones((2, 1)), np.full(2, 0.01), 0.0).tolist()
+    [[1.0], [1.0]]
+    """
+    if tau < MIN_FORCE_LAG_S or x.shape[0] == 0:
+        return x
+    decay = dt / tau
+    beta = np.exp(-decay)
+    weighted = (1.0 - beta)[:, None] * x.reshape(x.shape[0], -1)
+    cum = np.cumsum(decay)
+    out = np.empty_like(weighted)
+    carry = np.zeros(weighted.shape[1])
+    start, n = 0, x.shape[0]
+    while start < n:
+        rel = cum[start:] - cum[start]
+        stop = start + max(1, int(np.searchsorted(rel, CHUNK_DECAY)))
+        scale = np.exp(rel[: stop - start])[:, None]
+        y = (np.cumsum(weighted[start:stop] * scale, axis=0) + beta[start] * carry) / scale
+        out[start:stop] = y
+        carry = y[-1]
+        start = stop
+    lagged_x: FloatArray = out.reshape(x.shape)
+    return lagged_x
 
 
 def block_means(x: FloatArray, m: int) -> FloatArray:
@@ -300,11 +349,13 @@ class EventDesign:
         driven: BoolArray | None,
         slope: FloatArray | None,
         transfer: FloatArray | None = None,
+        force_lags: FloatArray | None = None,
     ) -> None:
         """``t`` (T,), ``speeds`` (n x T, km/h), ``p_hat`` (B x T): the braked wheels'
         pressures, row b of wheel ``braked[b]``; ``torque``, ``slope`` optional (T,);
         ``transfer`` each wheel's load transfer c_k (:func:`load_transfer`), None for
-        loads that do not move (F2 as it stands)."""
+        loads that do not move (F2 as it stands); ``force_lags`` each braked wheel's
+        force lag tau_k (s, F9), None for none."""
         n = speeds.shape[0]
         m = params.downsample
         wb = params.body_weight
@@ -360,6 +411,13 @@ class EventDesign:
         # where hinges can open, samples first (so every hinge of :meth:`columns` is one
         # contiguous matrix): (on m) x B
         self.pressures = np.ascontiguousarray(p_hat[:, b0 * m : nb * m].T)
+        # (F9) each braked wheel's force lag and the steps of the samples it runs over
+        # (the first sample's step is the one before it, or the second's)
+        self.force_lags = (
+            np.zeros(len(braked)) if force_lags is None else np.asarray(force_lags, dtype=float)
+        )
+        steps = dt[max(b0 * m, 1) : nb * m]
+        self.sample_dt = steps if b0 * m else np.concatenate([dt[1:2], steps])
 
         # per block from b0 and per sample r of its m: the weights of three sums of the
         # hinge (:meth:`columns`): hb (the block mean times vbar); the block mean of the
@@ -402,13 +460,19 @@ class EventDesign:
         return out
 
     def columns(
-        self, wheels: Sequence[int], thetas: FloatArray, pressures: FloatArray | None = None
+        self,
+        wheels: Sequence[int],
+        thetas: FloatArray,
+        pressures: FloatArray | None = None,
+        force_lags: Sequence[float] | None = None,
     ) -> Columns:
         """The columns (:class:`Columns`, D x wheel x candidate) of the braked wheels at
         positions ``wheels``, each at its row of ``thetas`` (len(wheels) x C).
 
-        (F1) every hinge, samples first; (F4) each block's three weighted sums of its
-        m samples, one batched matrix product for all hinges; the running integral's
+        (F1) every hinge, samples first, through its wheel's force lag (F9;
+        ``force_lags``: one per wheel of ``wheels`` instead of the design's); (F4) each
+        block's three weighted sums of its m samples, one batched matrix product for all
+        hinges; the running integral's
         block means, the block's own part plus the steps of the blocks before (a
         cumulative sum); (F5) the coordinates along qb and the intercept, and the
         torque feature; then the products with themselves and with r0. ``pressures``:
@@ -420,6 +484,10 @@ class EventDesign:
         x = nw * n_cand
         p = (self.pressures if pressures is None else pressures)[:, wheels, None]
         hinge = np.maximum(p - thetas.reshape(nw, n_cand), 0.0)  # (F1), (on m) x nw x C
+        lags = self.force_lags[wheels] if force_lags is None else force_lags
+        for i, tau in enumerate(lags):  # (F9) the force builds up behind the hinge
+            if tau >= MIN_FORCE_LAG_S:
+                hinge[:, i] = first_order_lag(hinge[:, i], self.sample_dt, float(tau))
         sums = np.matmul(self.block_weights, hinge.reshape(on, m, x))  # on x 3 x X
         hb, own_part, steps = sums[:, 0], sums[:, 1], sums[:, 2]
         if self.slip_factor is not None:  # (F2') each wheel's slip against its load

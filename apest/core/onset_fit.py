@@ -61,7 +61,8 @@ class WheelFit:
     fit that raised (``why = "error"``): the exception and its traceback, as text.
     ``probe``: the fit's SS, in noise variances, with this wheel's pressure lagged by
     its lag less, as, and more than the fit took it (F8), each at its best theta;
-    empty when not probed.
+    empty when not probed. ``rate``: the pressure's rise (bar/s) where it crossed theta,
+    which turns an error of the lag into one of theta.
     """
 
     theta: float
@@ -72,6 +73,7 @@ class WheelFit:
     why: str = ""
     detail: str = ""
     probe: tuple[float, ...] = ()
+    rate: float = 0.0
 
 
 def fit_event(
@@ -138,7 +140,10 @@ def fit_steps(
         return out
     _check_finite(t=t, speeds_kmh=speeds_kmh, pressures=pressures, torque=torque, slope=slope)
     lag_b = np.zeros(len(idx_b)) if lags is None else np.asarray(lags, dtype=float)[idx_b]
-    end, p_hat, p_full = _window(t, pressures[idx_b], lag_b, params)
+    split = [split_lag(float(lag), params.lag_model) for lag in lag_b]
+    shift_b = np.array([delay for delay, _ in split])
+    force_b = np.array([tau for _, tau in split])
+    end, p_hat, p_full = _window(t, pressures[idx_b], shift_b, params)
     if end // params.downsample < 8:
         for j in idx_b:
             out[j] = WheelFit(float(theta0[j]), np.inf, 0.0, float(t[0]), False, "short_window")
@@ -159,6 +164,7 @@ def fit_steps(
             driven,
             None if slope is None else slope[:stop],
             transfer,
+            force_b,
         )
 
     des = design(end)
@@ -206,13 +212,36 @@ def _window(
     """The braked wheels' pressures below the truncation step (:mod:`dequantize`), each
     as it was its lag before (F8: :func:`lagged`), and the window's end: the first
     sample where one reaches ``p_hi_bar``, above which the brake is no longer linear
-    (F1). Returns the end, the pressures up to it, and the dequantised pressures whole
-    (for the lag probes)."""
+    (F1), but no earlier than ``min_window_s`` after the first pressure above zero (a
+    fast application passes ``p_hi_bar`` a few blocks after its onset, before the slip
+    has shown its slope; cutting it there leaves a fit that only passes
+    ``min_above_s`` when its theta came out low). Returns the end, the pressures up to
+    it, and the dequantised pressures whole (for the lag probes)."""
     p_hat = dequantize_rows(t, pressures)  # row b: the b-th braked wheel
     shifted = np.array([lagged(t, row, lag) for row, lag in zip(p_hat, lags, strict=True)])
-    reach = np.flatnonzero(np.max(shifted, axis=0) >= params.p_hi_bar)
+    top = np.max(shifted, axis=0)
+    reach = np.flatnonzero(top >= params.p_hi_bar)
     end = int(reach[0]) if reach.size else t.size
+    rise = np.flatnonzero(top > 0.0)
+    if params.min_window_s > 0.0 and rise.size:
+        at_least = int(np.searchsorted(t, t[rise[0]] + params.min_window_s))
+        end = min(t.size, max(end, at_least))
     return end, shifted[:, :end], p_hat
+
+
+def split_lag(lag: float, model: str) -> tuple[float, float]:
+    """A wheel's learned lag (s) as what the fit applies: (the pressure's delay (F8), the
+    force's lag (F9)). ``model`` ``"delay"``: all of it a delay of the pressure signal;
+    ``"force"``: a positive lag is the force building up behind the pressure (the
+    torque's lag, the wheel-speed filter: a first-order lag of the hinge), a negative
+    one the pressure signal's own delay.
+
+    >>> split_lag(0.03, "delay"), split_lag(0.03, "force"), split_lag(-0.02, "force")
+    ((0.03, 0.0), (0.0, 0.03), (-0.02, 0.0))
+    """
+    if model == "force" and lag > 0.0:
+        return 0.0, lag
+    return lag, 0.0
 
 
 def _released(p: FloatArray, drop_bar: float) -> int:
@@ -249,17 +278,18 @@ def _probe_lag(
     theta: float,
     current: Columns,
 ) -> list[float]:
-    """(F8) The fit's SS with braked wheel ``pos``'s pressure lagged by ``lag`` less the
-    probe, ``lag``, and ``lag`` plus the probe (``des``'s params), each the least over
-    a grid of thetas around ``theta`` (the lag and the theta trade off), the other
-    wheels as fitted."""
+    """(F8, F9) The fit's SS with braked wheel ``pos``'s lag ``lag`` less the probe,
+    ``lag``, and ``lag`` plus the probe (``des``'s params; each applied as
+    :func:`split_lag` says), each the least over a grid of thetas around ``theta`` (the
+    lag and the theta trade off), the other wheels as fitted."""
     elim = eliminate(des, current, pos)
     grid = np.arange(theta - PROBE_SPAN_BAR, theta + PROBE_SPAN_BAR + 1e-9, PROBE_STEP_BAR)
     grid = grid[grid >= 0.0][None, :]
     out = []
     for step in (-1.0, 0.0, 1.0):
-        row = lagged(t, p_full, lag + step * des.params.lag_probe_s)
-        cols = des.columns([pos], grid, des.shifted(pos, row)).at(0)
+        delay, tau = split_lag(lag + step * des.params.lag_probe_s, des.params.lag_model)
+        row = lagged(t, p_full, delay)
+        cols = des.columns([pos], grid, des.shifted(pos, row), [tau]).at(0)
         out.append(_least(profile(cols, elim)))
     return out
 
@@ -399,6 +429,11 @@ def _verdicts(
     reached = p_hat >= th[:, None]
     first = np.argmax(reached, axis=1)  # the sample each wheel first reached its theta at
     t_cross = np.where(reached[np.arange(nbr), first], t[first], t[-1])
+    # the rise where each crossed its theta: +-2 samples (+-20 ms at 100 Hz) around it
+    lo, top = np.maximum(first - 2, 0), np.minimum(first + 2, t.size - 1)
+    rows = np.arange(nbr)
+    span = np.maximum(t[top] - t[lo], 1e-9)
+    rates = np.where(top > lo, (p_hat[rows, top] - p_hat[rows, lo]) / span, 0.0)
     above_s = np.count_nonzero(p_hat > th[:, None], axis=1) * step
     rise = p_hat.max(axis=1) - th
     fits = []
@@ -415,7 +450,15 @@ def _verdicts(
         elif not math.isfinite(var):
             why = "flat_profile"
         fits.append(
-            WheelFit(theta[pos], var, float(k_slips[pos]), float(t_cross[pos]), not why, why)
+            WheelFit(
+                theta[pos],
+                var,
+                float(k_slips[pos]),
+                float(t_cross[pos]),
+                not why,
+                why,
+                rate=float(rates[pos]),
+            )
         )
     return fits, sigma2
 
