@@ -173,7 +173,7 @@ DEFAULT = EstimatorParams(
     reference=ReferenceParams(window=200, min_samples=100),
     weco=WecoParams(rules=(1, 3), side="lower"),
     event=EventParams(vehicle_braking_freezes_reference=True),
-    filter=FilterParams(kind="variance", initial_spread_bar=0.15),
+    filter=FilterParams(kind="change", initial_spread_bar=0.15, process_noise_bar=0.003),
     # docs/method.md 2.6-2.8: the axles' loads move, each wheel's lag is learned, and
     # the fit takes the event up to 1.6 bar (measured in docs/accuracy.md)
     onset=OnsetParams(
@@ -181,7 +181,8 @@ DEFAULT = EstimatorParams(
         p_hi_bar=1.6,
         load_transfer=True,
         lag_probe_s=0.02,
-        lag_dead_zone_s=0.015,
+        lag_model="force",
+        min_window_s=0.8,
     ),
 )
 
@@ -391,6 +392,12 @@ def _validate(cfg: Config) -> None:
         f"must be >= 0 and < lag_max_s ({on.lag_max_s})",
     )
     _check(
+        0 <= on.min_window_s <= 10,
+        "estimator.onset.min_window_s",
+        on.min_window_s,
+        "must be between 0 (the window ends at p_hi_bar) and 10 s",
+    )
+    _check(
         on.buffer_s > on.pre_s,
         "estimator.onset.buffer_s",
         on.buffer_s,
@@ -478,6 +485,16 @@ def _validate(cfg: Config) -> None:
         "must be >= 0",
     )
     _check(f.gate_sigma > 0, "estimator.filter.gate_sigma", f.gate_sigma, "must be > 0")
+    for key, value in (
+        ("change_threshold", f.change_threshold),
+        ("steady_threshold", f.steady_threshold),
+    ):
+        _check(
+            0 < value <= 100,
+            f"estimator.filter.{key}",
+            value,
+            "must be in (0, 100] nats of evidence",
+        )
     _check(
         f.min_observation_std_bar > 0,
         "estimator.filter.min_observation_std_bar",

@@ -54,6 +54,28 @@ def test_default_profile_values() -> None:
     assert e.filter.kd == 0.2
 
 
+def test_default_profile_averages_and_models_the_force_lag() -> None:
+    # issue 25: the change-aware filter, the force's lag and a window of at least 0.8 s
+    e = load_config(profile="default").estimator
+    assert (e.filter.kind, e.filter.process_noise_bar) == ("change", 0.003)
+    assert (e.filter.change_threshold, e.filter.steady_threshold) == (6.0, 3.0)
+    assert (e.onset.lag_model, e.onset.min_window_s, e.onset.lag_dead_zone_s) == (
+        "force",
+        0.8,
+        0.0,
+    )
+    # the thesis profile keeps ch. 8's fixed kd and the observation at the deviation
+    t = load_config(profile="thesis").estimator
+    assert (t.filter.kind, t.onset.method, t.onset.min_window_s) == ("fixed", "deviation", 0.0)
+    cfg = parse_config(
+        '[estimator.filter]\nkind = "variance"\nchange_threshold = 4\n'
+        '[estimator.onset]\nlag_model = "delay"\nmin_window_s = 0\n'
+    )
+    assert cfg.estimator.filter.kind == "variance"
+    assert cfg.estimator.filter.change_threshold == 4.0
+    assert (cfg.estimator.onset.lag_model, cfg.estimator.onset.min_window_s) == ("delay", 0.0)
+
+
 def test_bug_no_profile_given_is_not_the_default_profile() -> None:
     # BUG (config.py): without a file and without --profile, load_config() reports
     # profile "default" but builds the estimator from the core's plain
@@ -191,6 +213,22 @@ def test_unknown_key_is_named(text: str, key: str) -> None:
             "estimator.filter.plausible_min_bar = 2.0",
         ),
         ("[estimator.filter]\nfault_after = 0\n", "estimator.filter.fault_after = 0"),
+        ('[estimator.filter]\nkind = "imm"\n', 'estimator.filter.kind = "imm"'),
+        (
+            "[estimator.filter]\nchange_threshold = 0.0\n",
+            "estimator.filter.change_threshold = 0.0",
+        ),
+        (
+            "[estimator.filter]\nsteady_threshold = -1.0\n",
+            "estimator.filter.steady_threshold = -1.0",
+        ),
+        (
+            "[estimator.filter]\nchange_threshold = 1000.0\n",
+            "estimator.filter.change_threshold = 1000.0",
+        ),
+        ('[estimator.onset]\nlag_model = "pure"\n', 'estimator.onset.lag_model = "pure"'),
+        ("[estimator.onset]\nmin_window_s = -0.1\n", "estimator.onset.min_window_s = -0.1"),
+        ("[estimator.onset]\nmin_window_s = 11.0\n", "estimator.onset.min_window_s = 11.0"),
         ("[can]\nsource_address = 254\n", "can.source_address = 254"),
         ("[can]\nsource_address = -2\n", "can.source_address = -2"),
         ("[can]\noutput_priority = 8\n", "can.output_priority = 8"),

@@ -240,6 +240,32 @@ def test_state_dict_restore() -> None:
     assert w.filter.count == 2
 
 
+def test_change_filter_state_round_trip_and_an_older_state() -> None:
+    params = small_params(filter={"kind": "change", "initial_spread_bar": 0.15})
+    rig = Rig(params)
+    rig.brake()
+    rig.brake()
+    state = rig.est.state_dict()
+    saved = state["FL"]
+    assert {"average_bar", "track_bar", "changing", "evidence"} <= set(saved)
+    fresh = Rig(params)
+    fresh.est.restore(state)
+    assert fresh.est.state_dict() == state
+    # a state file written before issue 25 (the variance filter's keys only) restores
+    older = {k: v for k, v in saved.items() if k in ("estimate", "count", "var", "implausible")}
+    again = Rig(params)
+    again.est.restore({"FL": older})
+    w = again.wheel
+    assert (w.estimate, w.filter.count, w.filter.spread) == (
+        saved["estimate"],
+        2,
+        math.sqrt(saved["var"]),
+    )
+    bad = dict(saved, changing=3)
+    with pytest.raises(ValueError, match="changing"):
+        Rig(params).est.restore({"FL": bad})
+
+
 def test_every_reason_is_a_known_reason() -> None:
     assert len(set(REJECT_REASONS)) == len(REJECT_REASONS)
     for r in (

@@ -132,6 +132,13 @@ class OnsetParams:
     lag_prior_s: float = 0.03  # the prior's spread around no lag
     lag_memory: float = 0.99  # a fit's weight in the lag estimate decays by this per fit
     lag_dead_zone_s: float = 0.0  # a learned lag is applied less this much (0 inside it)
+    #: how the fit applies a wheel's learned lag: "delay", all of it a delay of the
+    #: pressure signal (F8); "force", a positive lag the force's first-order build-up
+    #: behind the pressure (F9), a negative one the pressure's delay
+    lag_model: Literal["delay", "force"] = "delay"
+    #: the fit's window runs at least this long from the first pressure rise, past
+    #: ``p_hi_bar`` if need be (a fast application reaches it a few blocks after its onset)
+    min_window_s: float = 0.0
     #: the fit takes the application only, up to where a pressure has fallen this far
     #: below its highest (the release has begun); 0: the release too
     release_drop_bar: float = 0.0
@@ -139,17 +146,23 @@ class OnsetParams:
 
 @dataclass(frozen=True, slots=True)
 class FilterParams:
-    """Recursive filter of ch. 8: p_est += kd (p_obs - p_est), or its variance-aware form.
+    """Recursive filter of ch. 8: p_est += kd (p_obs - p_est), or its variance-aware forms.
 
     ``fixed`` is the thesis's filter with gain kd; ``variance`` weighs each
-    observation by its uncertainty (a Kalman filter of a slowly drifting constant).
+    observation by its uncertainty (a Kalman filter of a slowly drifting constant);
+    ``change`` averages while the brake is steady and tracks when a sequential test
+    finds it changing (:mod:`apest.core.change_filter`).
     """
 
-    kind: Literal["fixed", "variance"] = "fixed"
+    kind: Literal["fixed", "variance", "change"] = "fixed"
     initial_bar: float = 0.4
     kd: float = 0.2
     initial_spread_bar: float = 0.1
     process_noise_bar: float = 0.002  # drift of the true value per event (1 sigma)
+    #: ``change``: the evidence (nats) for a changing brake that switches to tracking,
+    #: and for a steady one that switches back to averaging
+    change_threshold: float = 6.0
+    steady_threshold: float = 3.0
     gate_sigma: float = 4.0  # innovations beyond this many sigmas are outliers
     min_observation_std_bar: float = 0.005
     min_valid_observations: int = 5

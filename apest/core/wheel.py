@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
+from apest.core.change_filter import ChangeAwareFilter
 from apest.core.cusum import LowerCusum
 from apest.core.delay import DelayLine
 from apest.core.derivative import SymmetricDifference
@@ -137,8 +138,18 @@ class WheelEstimator:
         self._trail: list[tuple[float, float]] = []
         self.ref = RollingStats(r.window)
         self.weco = WecoRules(params.weco.rules, params.weco.side)
-        self.filter: RecursiveFilter | VarianceAwareFilter
-        if f.kind == "variance":
+        self.filter: RecursiveFilter | VarianceAwareFilter | ChangeAwareFilter
+        if f.kind == "change":
+            self.filter = ChangeAwareFilter(
+                f.initial_bar,
+                f.initial_spread_bar,
+                f.process_noise_bar,
+                f.gate_sigma,
+                f.min_observation_std_bar,
+                f.change_threshold,
+                f.steady_threshold,
+            )
+        elif f.kind == "variance":
             self.filter = VarianceAwareFilter(
                 f.initial_bar,
                 f.initial_spread_bar,
@@ -498,7 +509,10 @@ class WheelEstimator:
                     )
                 )
             else:
-                self._observe(replace(ev, t=fit.t_cross, pressure_bar=fit.theta), fit.variance, out)
+                var = fit.variance
+                if self.lag is not None:  # theta is only as sharp as the lag it was taken at
+                    var += (fit.rate * self.lag.spread) ** 2
+                self._observe(replace(ev, t=fit.t_cross, pressure_bar=fit.theta), var, out)
         if self.lag is not None and fit is not None and fit.ok and fit.probe:
             self.lag.update(self.lag.applied, fit.probe)
 
