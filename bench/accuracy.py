@@ -3,35 +3,52 @@
 Every scenario of the matrix is simulated with seeds 1..N (``apest.sim``), each log
 replayed with the ``thesis`` and the ``default`` profile (the fast replay that
 ``apest replay`` uses, or ``--replay stream``), and the reports scored against the
-truth (``apest.sim.score``). Prints one markdown table per scenario and the issue-17
-targets, and writes them to ``--out``. A replay that raises is counted (it would not
-have exited 0) and named, and the benchmark goes on. ``--holdout`` simulates trucks
-no test has seen (``apest simulate --holdout``).
+truth (``apest.sim.score``). Prints one markdown table per scenario, the default
+profile's observations beside its estimates (issue 25), and the issue-17 and issue-25
+targets. A replay that raises is counted (it would not have exited 0) and named, and the
+benchmark goes on. ``--holdout`` simulates trucks no test has seen (``apest simulate
+--holdout``). A line per finished run (a bar on a terminal) shows the progress.
+
+``--out`` regenerates only its own section of the file: the part between
+``<!-- begin bench/accuracy.py SECTION -->`` and ``<!-- end bench/accuracy.py SECTION -->``
+(``--section``: ``main``, or ``holdout`` with ``--holdout``); everything outside the
+markers is the writer's and stays as it is. A file without the section gets it at its
+end. The file is checked before the runs and replaced atomically after them.
 
     .venv/bin/python bench/accuracy.py [--seeds 5] [--jobs 2] [--out docs/accuracy.md]
-    .venv/bin/python bench/accuracy.py --scenarios realistic_chain,drifting_brake,load_change \
-        --component-seeds 0 --out /tmp/chain.md [--holdout]
+    .venv/bin/python bench/accuracy.py --seeds 5 --jobs 2 --holdout --component-seeds 0 \
+        --scenarios realistic_chain,drifting_brake,load_change,single_wheel,hilly_engine_brake
+    .venv/bin/python bench/accuracy.py --scenarios realistic_chain --seeds 2 --jobs 1 \
+        --component-seeds 0 --out /tmp/chain.md
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import statistics
 import sys
 import tempfile
 import time
 import traceback
-from collections import Counter
+from collections import Counter, defaultdict
 from multiprocessing import Pool
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))  # _foreign, in the worker processes too
 
-from apest.sim.score import TOLERANCE_BAR, RunScore, score_run  # noqa: E402
+from apest.sim.score import (  # noqa: E402
+    FINE_TOLERANCE_BAR,
+    TOLERANCE_BAR,
+    RunScore,
+    WheelScore,
+    score_run,
+)
 
 SCENARIOS = (
     "single_wheel",
@@ -70,6 +87,19 @@ TARGETS: tuple[tuple[str, str, float], ...] = (
     ("hilly_engine_brake", "mean_abs_err", 0.02),
 )
 WHEELS = ("FL", "FR", "RL", "RR")
+#: issue 25's targets for the default profile (5 seeds): a steady wheel's final estimate
+#: at most this much worse than the mean of its own observations; the mean absolute
+#: error of the idealised scenarios and of the realistic chain; no wheel of any seed
+#: worse than this; a drifting brake's estimate in force over the last third, and how
+#: many events it may follow the drift behind; slow (<= SLOW) and fast (>= FAST bar/s)
+#: applications' mean observation errors this close
+EXCESS_BAR = 0.003
+IDEAL_MEAN_BAR, CHAIN_MEAN_BAR = 0.008, 0.015
+WORST_WHEEL_BAR = 0.02
+DRIFT_LATE_BAR, DRIFT_LAG_EVENTS = 0.010, 10.0
+SLOW_BAR_PER_S, FAST_BAR_PER_S, RATE_GAP_BAR = 3.0, 6.0, 0.005
+#: scenarios whose brakes do not change (drifting_brake's does; no_braking has none)
+NOT_STEADY = ("drifting_brake", "no_braking")
 
 #: issue 6's components, each added to the thesis method on its own (TOML overlays)
 COMPONENTS: dict[str, str] = {
@@ -290,13 +320,218 @@ def targets_table(results: list[dict[str, Any]], scenarios: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-HEADER = """# Accuracy benchmark
+def _rate_class(ramp: float) -> str | None:
+    """An application's class by its rate (bar/s): slow, mid, fast; None if unknown."""
+    if not math.isfinite(ramp):
+        return None
+    if ramp <= SLOW_BAR_PER_S:
+        return "slow"
+    return "fast" if ramp >= FAST_BAR_PER_S else "mid"
+
+
+def _event_mean(items: list[tuple[Any, float]]) -> tuple[float, float | None, int, int]:
+    """Mean of the errors, its standard error over the events' means (the observations
+    of one event share its errors), and how many observations and events."""
+    by_event: dict[Any, list[float]] = defaultdict(list)
+    for key, err in items:
+        by_event[key].append(err)
+    means = [math.fsum(v) / len(v) for v in by_event.values()]
+    se = statistics.stdev(means) / math.sqrt(len(means)) if len(means) > 1 else None
+    return math.fsum(e for _, e in items) / len(items), se, len(items), len(means)
+
+
+def rate_split(
+    runs: list[dict[str, Any]], profile: str = "default"
+) -> dict[str, tuple[float, float | None, int, int]]:
+    """The good observations' error by application rate (:func:`_rate_class`), over
+    every wheel and seed: class -> (mean, standard error, observations, events)."""
+    items: dict[str, list[tuple[Any, float]]] = defaultdict(list)
+    for r in runs:
+        score = r["scores"].get(profile)
+        if score is None:
+            continue
+        for ws in score.wheels.values():
+            for ramp, err in ws.obs_errors:
+                cls = _rate_class(ramp)
+                if cls is not None:  # an event is its seed and its drawn rate
+                    items[cls].append(((r["seed"], ramp), err))
+    return {cls: _event_mean(v) for cls, v in items.items()}
+
+
+def _wheel_runs(runs: list[dict[str, Any]], profile: str) -> list[tuple[int, str, WheelScore]]:
+    return [
+        (r["seed"], w, r["scores"][profile].wheels[w])
+        for r in runs
+        if profile in r["scores"]
+        for w in WHEELS
+    ]
+
+
+def _excess(ws: WheelScore) -> float | None:
+    """The final estimate's error less the mean observation error's (bar)."""
+    obs = ws.obs_mean_error
+    if ws.abs_error is None or obs is None:
+        return None
+    return ws.abs_error - abs(obs)
+
+
+def observations_table(scenario: str, runs: list[dict[str, Any]], profile: str = "default") -> str:
+    """Issue 25: the default profile's final estimate beside its own observations."""
+    lines = [
+        f"#### {scenario}: the {profile} profile's estimate beside its observations",
+        "",
+        "| wheel | final err bar (mean; worst seed) | observation-mean err bar (mean; worst "
+        "seed) | final − observation-mean bar (worst) | events to ±"
+        f"{FINE_TOLERANCE_BAR} (median; never) | drift followed behind, events |",
+        "|---|---|---|---|---|---|",
+    ]
+    every = _wheel_runs(runs, profile)
+    for w in WHEELS:
+        ws = [(seed, x) for seed, name, x in every if name == w]
+        fin = [(x.abs_error, seed) for seed, x in ws if x.abs_error is not None]
+        om = [(abs(m), seed) for seed, x in ws if (m := x.obs_mean_error) is not None]
+        ex = [e for _, x in ws if (e := _excess(x)) is not None]
+        fine = [x.events_to_fine for _, x in ws if x.events_to_fine is not None]
+        lag = [x.drift_lag_events for _, x in ws if x.drift_lag_events is not None]
+
+        def mean_worst(v: list[tuple[float, int]]) -> str:
+            if not v:
+                return "–"
+            top = max(v)
+            return f"{_fmt(_mean([a for a, _ in v]))}; {_fmt(top[0])} (seed {top[1]})"
+
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    w,
+                    mean_worst(fin),
+                    mean_worst(om),
+                    _fmt(max(ex) if ex else None),
+                    f"{_fmt(statistics.median(fine) if fine else None, 0)}; "
+                    f"{len(ws) - len(fine)}/{len(ws)}",
+                    ", ".join(f"{v:.1f}" for v in lag) if lag else "–",
+                ]
+            )
+            + " |"
+        )
+    split = rate_split(runs, profile)
+    parts = []
+    for cls, label in (
+        ("slow", f"≤ {SLOW_BAR_PER_S:g} bar/s"),
+        ("mid", f"{SLOW_BAR_PER_S:g}–{FAST_BAR_PER_S:g}"),
+        ("fast", f"≥ {FAST_BAR_PER_S:g}"),
+    ):
+        if cls in split:
+            m, se, n, ne = split[cls]
+            parts.append(f"{label}: {m:+.4f} ± {_fmt(se, 4)} ({n} observations, {ne} events)")
+    rate_line = "; ".join(parts) or "no good observation"
+    if "slow" in split and "fast" in split:
+        rate_line += f"; slow − fast {split['slow'][0] - split['fast'][0]:+.4f}"
+    worst = max(
+        ((x.abs_error, seed, w) for seed, w, x in every if x.abs_error is not None),
+        default=None,
+    )
+    lines += [
+        "",
+        "- observation error by the application's rate (every wheel and seed; mean ± its "
+        f"standard error over the events): {rate_line}",
+        "- worst wheel over all seeds: "
+        + ("–" if worst is None else f"{worst[2]} of seed {worst[1]}, {worst[0]:.4f} bar"),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def targets25_rows(
+    results: list[dict[str, Any]], scenarios: list[str], profile: str = "default"
+) -> list[tuple[str, str, float, float | None]]:
+    """Issue 25's targets: (scenario, metric, at most, value); None: not measured."""
+    rows: list[tuple[str, str, float, float | None]] = []
+    false_total = 0.0
+    for sc in scenarios:
+        runs = [r for r in results if r["scenario"] == sc]
+        every = _wheel_runs(runs, profile)
+        false_total += sum(x.false for _, _, x in every)
+        if sc not in NOT_STEADY and every:
+            drifting = {(r["seed"], r.get("drift_wheel")) for r in runs}
+            ex = [
+                e
+                for seed, w, x in every
+                if (seed, w) not in drifting and (e := _excess(x)) is not None
+            ]
+            fin = [x.abs_error for _, _, x in every]
+            chain = sc == "realistic_chain" or sc.startswith("chain_")
+            rows.append(
+                (sc, "final − observation-mean (worst wheel)", EXCESS_BAR, max(ex, default=None))
+            )
+            known = [e for e in fin if e is not None]
+            full = known if len(known) == len(fin) else []
+            rows.append(
+                (sc, "mean abs err", CHAIN_MEAN_BAR if chain else IDEAL_MEAN_BAR, _mean(full))
+            )
+            rows.append((sc, "worst wheel of any seed", WORST_WHEEL_BAR, max(full, default=None)))
+        if sc == "drifting_brake" and every:
+            late = [x.late_error for _, _, x in every]
+            drifting = [
+                r["scores"][profile].wheels[r["drift_wheel"]]
+                for r in runs
+                if profile in r["scores"] and r.get("drift_wheel")
+            ]
+            lags = [x.drift_lag_events for x in drifting if x.drift_lag_events is not None]
+            known = [v for v in late if v is not None]
+            rows.append(
+                (
+                    sc,
+                    "late err (every wheel)",
+                    DRIFT_LATE_BAR,
+                    _mean(known) if len(known) == len(late) else None,
+                )
+            )
+            dl = [x.late_error for x in drifting if x.late_error is not None]
+            rows.append((sc, "late err (drifting wheel)", DRIFT_LATE_BAR, _mean(dl)))
+            rows.append((sc, "drift followed behind, events", DRIFT_LAG_EVENTS, _mean(lags)))
+        split = rate_split(runs, profile)
+        if "slow" in split and "fast" in split:
+            gap = abs(split["slow"][0] - split["fast"][0])
+            rows.append((sc, "slow against fast, observation err apart", RATE_GAP_BAR, gap))
+    rows.append(("every scenario", "false observations", 0.0, false_total))
+    return rows
+
+
+def targets25_table(results: list[dict[str, Any]], scenarios: list[str]) -> str:
+    """Issue 25's targets for the default profile, and whether each is met."""
+    lines = [
+        "## Targets (issue 25, default profile)",
+        "",
+        "Per scenario over its seeds and wheels: the final estimate's error less the "
+        "error of the mean of the wheel's own good observations (the worst wheel of any "
+        "seed whose brake does not drift); the mean absolute error (idealised scenarios: "
+        f"{IDEAL_MEAN_BAR:g} bar, the realistic chain {CHAIN_MEAN_BAR:g} bar); the worst wheel "
+        "of any seed; a drifting brake's estimate in force over the last third and how many "
+        "events it follows the drift behind; slow (≤ "
+        f"{SLOW_BAR_PER_S:g} bar/s) against fast (≥ {FAST_BAR_PER_S:g} bar/s) applications' "
+        "mean observation errors, where a scenario has both; the false observations of every "
+        "run. – : a run ended without an estimate.",
+        "",
+        "| scenario | metric | at most | value | met |",
+        "|---|---|---|---|---|",
+    ]
+    for sc, metric, bound, value in targets25_rows(results, scenarios):
+        met = value is not None and value <= bound + 1e-12
+        digits = 0 if metric == "false observations" else 4
+        lines.append(
+            f"| {sc} | {metric} | {bound:g} | {_fmt(value, digits)} | {'yes' if met else 'no'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+#: what a new ``--out`` file starts with (an existing one keeps its own text)
+INTRO = """# Accuracy benchmark
 
 Simulated trucks (`apest simulate`, docs/simulator.md) with known per-wheel
 application pressures, replayed with the `thesis` and the `default` profile and
-scored against the truth (`apest/sim/score.py`). Regenerate with
-
-    {command}
+scored against the truth (`apest/sim/score.py`).
 
 Columns, per wheel over all seeds: the final estimate's mean and max absolute
 error against the true application pressure (bar), runs that ended with no
@@ -317,6 +552,17 @@ brake, the value at the end of the run (docs/simulator.md). The rows *default, c
 bus* are the same drive re-encoded onto a foreign bus (two DBCs, 11-bit ids, Motorola
 wheel speeds at 50 Hz, multiplexed kPa pressures, value-table flags, unrelated
 traffic: tests/foreign_layout.py) and replayed with the default profile.
+
+Under each scenario, the default profile's estimate beside its own observations
+(issue 25), per wheel over the seeds: the final estimate's absolute error and the
+absolute error of the mean of the wheel's good observations (each against the truth
+at its time), their mean and the worst seed; the final error less the observation
+mean's, at its worst; how many accepted observations the estimate needed to get and
+stay within ±{fine} bar of the truth at each one's time; for a drifting brake, how
+many events its estimate in force follows the truth behind over the run's last
+third. Then the observations' error split by the application's rate (the driver's
+ramp), and the worst wheel of any seed.
+
 """
 
 
@@ -375,11 +621,132 @@ def code_version() -> str:
     return f"apest {__version__}, {commit}{dirty}"
 
 
+def _markers(section: str) -> tuple[str, str]:
+    """The lines that open and close ``section`` in the output file."""
+    return (
+        f"<!-- begin bench/accuracy.py {section}: generated, edit outside these markers -->",
+        f"<!-- end bench/accuracy.py {section} -->",
+    )
+
+
+def section_span(text: str, section: str) -> tuple[int, int] | None:
+    """Where ``section``'s generated part lies in ``text``: [start, end) of what lies
+    between its markers, or None if it has none; ValueError for markers out of order.
+
+    >>> b, e = _markers("main")
+    >>> text = f"intro\\n{b}\\nold\\n{e}\\nnotes\\n"
+    >>> a, z = section_span(text, "main"); text[a:z]
+    '\\nold\\n'
+    """
+    begin, end = _markers(section)
+    i, j = text.find(begin), text.find(end)
+    if i < 0 and j < 0:
+        return None
+    if i < 0 or j < i or text.count(begin) > 1 or text.count(end) > 1:
+        raise ValueError(f"the markers of section {section!r} are missing, doubled or out of order")
+    return i + len(begin), j
+
+
+def spliced(old: str | None, section: str, body: str, intro: str) -> str:
+    """The output file's text: ``old`` with ``section``'s generated part replaced by
+    ``body`` (appended, markers and all, if it has none); ``intro`` then the section for
+    a new file.
+
+    >>> once = spliced(None, "main", "A", "# T\\n")
+    >>> twice = spliced(once.replace("# T", "# T, edited"), "main", "B", "")
+    >>> twice.startswith("# T, edited") and "\\nB\\n" in twice and "A" not in twice
+    True
+    """
+    begin, end = _markers(section)
+    block = f"\n{body.strip()}\n"
+    if old is None:
+        return f"{intro}{begin}{block}{end}\n"
+    span = section_span(old, section)
+    if span is None:
+        return f"{old.rstrip()}\n\n{begin}{block}{end}\n"
+    return old[: span[0]] + block + old[span[1] :]
+
+
+def check_out(path: Path, section: str) -> str | None:
+    """Why ``--out`` cannot take the section (one line), checked before any run."""
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        return f"--out {path}: the folder {folder} does not exist"
+    if not os.access(folder, os.W_OK):
+        return f"--out {path}: the folder {folder} is not writable"
+    if path.exists():
+        if not path.is_file():
+            return f"--out {path}: not a file"
+        try:
+            section_span(path.read_text(encoding="utf-8"), section)
+        except (OSError, UnicodeDecodeError) as exc:
+            return f"--out {path}: cannot read it ({exc})"
+        except ValueError as exc:
+            return f"--out {path}: {exc}"
+    return None
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path`` and rename it over ``path``."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run_all(tasks: list[Task], jobs: int, stream: TextIO) -> list[dict[str, Any]]:
+    """Every task in ``jobs`` worker processes, in the tasks' order; a bar on a terminal,
+    else one line per finished run on ``stream``."""
+    order = {(t[0], t[1]): i for i, t in enumerate(tasks)}
+    done: list[dict[str, Any]] = []
+    bar: Any = None
+    if stream.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), desc="accuracy", unit="run", file=stream, leave=False)
+    t0 = time.perf_counter()
+    with Pool(processes=max(1, jobs)) as pool:
+        for r in pool.imap_unordered(run_one, tasks):
+            done.append(r)
+            note = f"{r['scenario']} seed {r['seed']}"
+            if r["raised"]:
+                note += f" ({len(r['raised'])} replays raised)"
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(note, refresh=False)
+            else:
+                print(
+                    f"[{len(done)}/{len(tasks)}] {note}: "
+                    f"{sum(r['replay_s'].values()) + r['sim_s']:.1f} s, "
+                    f"{time.perf_counter() - t0:.0f} s in",
+                    file=stream,
+                    flush=True,
+                )
+    if bar is not None:
+        bar.close()
+    done.sort(key=lambda r: order[r["scenario"], r["seed"]])
+    return done
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5, help="seeds 1..N per scenario (default 5)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "accuracy.md")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=ROOT / "docs" / "accuracy.md",
+        help="the file whose section this run regenerates (default docs/accuracy.md)",
+    )
+    ap.add_argument(
+        "--section",
+        default=None,
+        help="the section of --out this run owns (default: main, or holdout with --holdout)",
+    )
     ap.add_argument("--duration", type=float, default=None, help="override every run's length")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated names")
     ap.add_argument(
@@ -406,6 +773,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     scenarios = [s for s in args.scenarios.split(",") if s]
+    section = args.section or ("holdout" if args.holdout else "main")
+    if not section.replace("_", "").replace("-", "").isalnum():
+        print(f"--section {section!r}: letters, digits, - and _ only", file=sys.stderr)
+        return 2
+    problem = check_out(args.out, section)
+    if problem is not None:
+        print(problem, file=sys.stderr)
+        return 2
 
     def variants(scenario: str, seed: int) -> tuple[str, ...]:
         extra = scenario in COMPONENT_SCENARIOS and seed <= args.component_seeds
@@ -418,21 +793,24 @@ def main(argv: list[str] | None = None) -> int:
         for seed in range(1, args.seeds + 1)
     ]
     t0 = time.perf_counter()
-    with Pool(processes=max(1, args.jobs)) as pool:
-        results = list(pool.imap(run_one, tasks))
+    results = run_all(tasks, args.jobs, sys.stderr)
     wall = time.perf_counter() - t0
     command = ".venv/bin/python bench/accuracy.py " + " ".join(
         argv if argv is not None else sys.argv[1:]
     )
-    parts = [HEADER.format(command=command.strip(), tol=TOLERANCE_BAR)]
+    parts = [f"Regenerate this section with\n\n    {command.strip()}\n"]
     for s in scenarios:
-        table = scenario_table(s, [r for r in results if r["scenario"] == s])
+        runs = [r for r in results if r["scenario"] == s]
+        table = scenario_table(s, runs) + "\n" + observations_table(s, runs)
         print(table)
         parts.append(table)
     if any(sc in scenarios for sc, _, _ in TARGETS):
         targets = targets_table(results, scenarios)
         print(targets)
         parts.append(targets)
+    targets = targets25_table(results, scenarios)
+    print(targets)
+    parts.append(targets)
     if args.component_seeds > 0:
         comp = components_table(results, [s for s in scenarios if s in COMPONENT_SCENARIOS])
         print(comp)
@@ -453,8 +831,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(footer)
     parts.append(footer + "\n")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(parts), encoding="utf-8")
+    old = args.out.read_text(encoding="utf-8") if args.out.exists() else None
+    intro = INTRO.format(tol=TOLERANCE_BAR, fine=FINE_TOLERANCE_BAR)
+    write_atomically(args.out, spliced(old, section, "\n".join(parts), intro))
+    print(f"wrote section {section} of {args.out}", file=sys.stderr)
     return 0
 
 

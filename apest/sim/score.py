@@ -17,6 +17,12 @@ force* (each observation's ``estimate_bar`` holds until the next observation) wi
 the truth at that time, on a 1 s grid over a window; :func:`score_run` does so over
 the last third of the run (``WheelScore.late_error``).
 
+Each good observation's error against the truth at its time is kept with its
+event's application rate (``WheelScore.obs_errors``: the driver's ``ramp_bar_per_s``),
+so that the mean observation error can be set beside the final estimate's and split
+by rate. For a drifting wheel, :func:`drift_lag_events` says how many events the
+estimate in force follows the moving truth behind.
+
 >>> truth = {"wheels": {"FL": {"application_pressure_bar": 0.4}},
 ...          "events": [{"t_start": 10.0, "t_end": 14.0, "wheels": ["FL"],
 ...                      "must_reject": False, "onset_t": {"FL": 10.5}}]}
@@ -36,6 +42,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 TOLERANCE_BAR = 0.05
+#: the tighter tolerance of ``WheelScore.events_to_fine`` (issue 25)
+FINE_TOLERANCE_BAR = 0.02
 #: an observation this close after an event's end still belongs to it (s)
 EVENT_SLACK_S = 0.5
 #: the grid on which the estimate in force is compared with the truth (s)
@@ -62,6 +70,22 @@ class WheelScore:
     #: in force), and the fraction of that third with an estimate in force
     late_error: float | None = None
     late_coverage: float = 0.0
+    #: (the event's application rate bar/s, observation - truth at its time bar) per good
+    #: observation
+    obs_errors: list[tuple[float, float]] = field(default_factory=list)
+    #: accepted observations after which the estimate got and stayed within
+    #: FINE_TOLERANCE_BAR of the truth at each one's time (None: it never did)
+    events_to_fine: int | None = None
+    #: a drifting wheel's estimate in force over the last third, behind its truth, in
+    #: events (None: the wheel does not drift)
+    drift_lag_events: float | None = None
+
+    @property
+    def obs_mean_error(self) -> float | None:
+        """Mean observation error (bar, signed) of the good observations, None if none."""
+        if not self.obs_errors:
+            return None
+        return math.fsum(e for _, e in self.obs_errors) / len(self.obs_errors)
 
     @property
     def abs_error(self) -> float | None:
@@ -90,12 +114,19 @@ def classify(truth: dict[str, Any], wheel: str, t: float) -> str:
     return "false"
 
 
-def _onset(truth: dict[str, Any], wheel: str, t: float) -> float | None:
+def _event(truth: dict[str, Any], t: float) -> dict[str, Any] | None:
     for e in truth["events"]:
         if e["t_start"] <= t <= e["t_end"] + EVENT_SLACK_S:
-            onset = e["onset_t"].get(wheel)
-            return float(onset) if onset is not None else None
+            return e  # type: ignore[no-any-return]
     return None
+
+
+def _onset(truth: dict[str, Any], wheel: str, t: float) -> float | None:
+    e = _event(truth, t)
+    if e is None:
+        return None
+    onset = e["onset_t"].get(wheel)
+    return float(onset) if onset is not None else None
 
 
 def truth_at(truth: dict[str, Any], wheel: str, t: float) -> float:
@@ -152,16 +183,67 @@ def in_force_error(
     return math.fsum(errors) / len(errors), len(errors) / n
 
 
-def events_to_tolerance(estimates: list[float], truth_bar: float, tol: float) -> int | None:
-    """Smallest n such that the estimate after observation n and all later ones is in tol."""
+def events_to_tolerance(
+    estimates: list[float], truth_bar: float | list[float], tol: float
+) -> int | None:
+    """Smallest n such that the estimate after observation n and all later ones is in tol
+    (of one truth, or of each estimate's own)."""
+    truths = truth_bar if isinstance(truth_bar, list) else [truth_bar] * len(estimates)
     n: int | None = None
-    for k, est in enumerate(estimates, start=1):
-        if abs(est - truth_bar) <= tol + 1e-12:
+    for k, (est, tr) in enumerate(zip(estimates, truths, strict=True), start=1):
+        if abs(est - tr) <= tol + 1e-12:
             if n is None:
                 n = k
         else:
             n = None
     return n
+
+
+def drift_lag_events(
+    truth: dict[str, Any],
+    wheel: str,
+    report_wheel: dict[str, Any],
+    t_from: float,
+    t_to: float,
+    step_s: float = IN_FORCE_STEP_S,
+) -> float | None:
+    """How far a drifting wheel's estimate in force follows its truth behind, in events.
+
+    On the grid of :func:`in_force_error`: (truth - estimate) over the truth's slope is
+    the time the estimate is behind (negative: ahead), and the run's events per second
+    turn it into events; the mean over the grid points with an estimate in force. None
+    for a wheel without a drift track, or a track that does not move.
+
+    >>> tr = {"duration_s": 3600.0, "events": [{}] * 100, "wheels": {"RL": {
+    ...     "application_pressure_bar": 0.5,
+    ...     "application_pressure_track": [[LOG_START, 0.4], [LOG_START + 3600.0, 0.5]]}}}
+    >>> rep = {"observations": [{"t": LOG_START + 2000.0, "estimate_bar": 0.45}]}
+    >>> round(drift_lag_events(tr, "RL", rep, LOG_START + 2000.0, LOG_START + 2000.0), 3)
+    5.556
+    """
+    track = truth["wheels"][wheel].get("application_pressure_track")
+    duration = truth.get("duration_s")
+    if not track or not duration:
+        return None
+    (t0, v0), (t1, v1) = track[0], track[-1]
+    slope = (float(v1) - float(v0)) / (float(t1) - float(t0)) if t1 != t0 else 0.0
+    if slope == 0.0:
+        return None
+    rate = len(truth["events"]) / float(duration)  # events per second
+    obs = sorted(
+        (float(o["t"]), float(o["estimate_bar"]))
+        for o in report_wheel.get("observations", [])
+        if o.get("estimate_bar") is not None
+    )
+    times = [t for t, _ in obs]
+    lags = []
+    n = max(1, math.floor((t_to - t_from) / step_s) + 1)
+    for k in range(n):
+        t = t_from + k * step_s
+        i = bisect.bisect_right(times, t)
+        if i:
+            lags.append((truth_at(truth, wheel, t) - obs[i - 1][1]) / slope * rate)
+    return math.fsum(lags) / len(lags) if lags else None
 
 
 def score_wheel(
@@ -174,19 +256,27 @@ def score_wheel(
     obs = report_wheel.get("observations", [])
     score.observations = len(obs)
     for o in obs:
-        kind = classify(truth, wheel, float(o["t"]))
+        t = float(o["t"])
+        kind = classify(truth, wheel, t)
         setattr(score, kind, getattr(score, kind) + 1)
         if kind == "good":
-            onset = _onset(truth, wheel, float(o["t"]))
+            onset = _onset(truth, wheel, t)
             if onset is not None:
-                score.delays.append(float(o["t"]) - onset)
-    after = [float(o["estimate_bar"]) for o in obs if o.get("estimate_bar") is not None]
+                score.delays.append(t - onset)
+            event = _event(truth, t) or {}
+            error = float(o["pressure_bar"]) - truth_at(truth, wheel, t)
+            score.obs_errors.append((float(event.get("ramp_bar_per_s", math.nan)), error))
+    placed = [o for o in obs if o.get("estimate_bar") is not None]
+    after = [float(o["estimate_bar"]) for o in placed]
     score.events_to_tolerance = events_to_tolerance(after, truth_bar, tol)
+    at = [truth_at(truth, wheel, float(o["t"])) for o in placed]
+    score.events_to_fine = events_to_tolerance(after, at, FINE_TOLERANCE_BAR)
     duration = truth.get("duration_s")
     if duration is not None:
         end = LOG_START + float(duration)
         window = (end - float(duration) / 3.0, end)
         score.late_error, score.late_coverage = in_force_error(truth, wheel, report_wheel, *window)
+        score.drift_lag_events = drift_lag_events(truth, wheel, report_wheel, *window)
     return score
 
 
