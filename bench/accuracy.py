@@ -9,7 +9,9 @@ targets. A replay that raises is counted (it would not have exited 0) and named,
 benchmark goes on. ``--holdout`` simulates trucks no test has seen (``apest simulate
 --holdout``). A line per finished run (a bar on a terminal) shows the progress.
 
-``--out`` regenerates only its own section of the file: the part between
+``--out`` (by default docs/accuracy.md for the whole matrix and for ``--holdout``; for
+any other run, none: its tables go to stdout only) regenerates only its own section
+of the file: the part between
 ``<!-- begin bench/accuracy.py SECTION -->`` and ``<!-- end bench/accuracy.py SECTION -->``
 (``--section``: ``main``, or ``holdout`` with ``--holdout``); everything outside the
 markers is the writer's and stays as it is. A file without the section gets it at its
@@ -739,8 +741,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--out",
         type=Path,
-        default=ROOT / "docs" / "accuracy.md",
-        help="the file whose section this run regenerates (default docs/accuracy.md)",
+        default=None,
+        help="the file whose section this run regenerates (default: docs/accuracy.md for "
+        "the whole matrix or --holdout; none, the tables on stdout only, for other runs)",
     )
     ap.add_argument(
         "--section",
@@ -777,10 +780,14 @@ def main(argv: list[str] | None = None) -> int:
     if not section.replace("_", "").replace("-", "").isalnum():
         print(f"--section {section!r}: letters, digits, - and _ only", file=sys.stderr)
         return 2
-    problem = check_out(args.out, section)
-    if problem is not None:
-        print(problem, file=sys.stderr)
-        return 2
+    out: Path | None = args.out
+    if out is None and (args.holdout or scenarios == list(SCENARIOS)):
+        out = ROOT / "docs" / "accuracy.md"  # the documented runs
+    if out is not None:
+        problem = check_out(out, section)
+        if problem is not None:
+            print(problem, file=sys.stderr)
+            return 2
 
     def variants(scenario: str, seed: int) -> tuple[str, ...]:
         extra = scenario in COMPONENT_SCENARIOS and seed <= args.component_seeds
@@ -831,10 +838,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(footer)
     parts.append(footer + "\n")
-    old = args.out.read_text(encoding="utf-8") if args.out.exists() else None
+    if out is None:
+        print("not the whole matrix and no --out: the tables are on stdout only", file=sys.stderr)
+        return 0
+    old = out.read_text(encoding="utf-8") if out.exists() else None
     intro = INTRO.format(tol=TOLERANCE_BAR, fine=FINE_TOLERANCE_BAR)
-    write_atomically(args.out, spliced(old, section, "\n".join(parts), intro))
-    print(f"wrote section {section} of {args.out}", file=sys.stderr)
+    write_atomically(out, spliced(old, section, "\n".join(parts), intro))
+    print(f"wrote section {section} of {out}", file=sys.stderr)
     return 0
 
 

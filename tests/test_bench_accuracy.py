@@ -69,3 +69,13 @@ def test_bad_outputs_are_refused_before_any_run(tmp_path: Path) -> None:
         assert why in run.stderr and "[1/" not in run.stderr  # before the first run
         assert len(run.stderr.strip().splitlines()) == 1
     assert broken.read_text() == "<!-- end bench/accuracy.py main -->\nno begin\n"
+
+
+def test_a_partial_run_without_out_writes_no_file() -> None:
+    docs = BENCH.parents[1] / "docs" / "accuracy.md"
+    before = docs.read_bytes()
+    run = _run(*QUICK)
+    assert run.returncode == 0, run.stderr
+    assert "### single_wheel" in run.stdout
+    assert "tables are on stdout only" in run.stderr
+    assert docs.read_bytes() == before
