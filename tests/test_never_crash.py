@@ -11,7 +11,8 @@ jittered sample times, frames reordered, duplicated and lost, gaps. Each drive g
   ticks (``tick_many``, the fast replay's core), and
 * as a written candump log through the streaming replay and the fast replay,
 
-and must give: no exception, finite numbers in every event, every estimate inside
+and must give: no exception (nor one the estimator caught: no event rejected as
+``fit_error``), finite numbers in every event, every estimate inside
 the range its filter can reach (the configured initial value and plausible
 observations, which the filter only averages), and the same result both ways.
 The examples are derandomized and no database is kept, so a run is repeatable.
@@ -98,8 +99,10 @@ def drives(draw: st.DrawFn, max_samples: int = 6000) -> Drive:
     parts = [Segment(draw(st.sampled_from([350, 0])), 60.0, 0.0, 1.0, (0,), False)]
     if draw(st.sampled_from([True, True, False])):
         braked = draw(st.sampled_from([(0, 1, 2, 3), (2,)]))
+        # of varied length and ramp, so that the fits see windows of every length
+        length, ramp = draw(st.integers(220, 380)), draw(st.sampled_from([0.8, 1.0, 1.6]))
         parts += [
-            Segment(300, 60.0, 1.4, 1.0, braked, False),
+            Segment(length, 60.0, 1.4, ramp, braked, False),
             Segment(500, 60.0, 0, 1, (0,), False),
         ]
     parts += draw(st.lists(segments(), min_size=1, max_size=5))
@@ -179,6 +182,9 @@ def _rows(est: Estimator, drive: Drive, disturb: int) -> tuple[FloatArray, Float
 def _check_events(events: list[EventResult], params: EstimatorParams) -> None:
     f = params.filter
     for e in events:
+        # the estimator's guard turns an exception in the event fit into a rejected event
+        # (reason fit_error) so that the daemon goes on; here it is a crash all the same
+        assert e.reason != "fit_error", e.detail
         assert math.isfinite(e.t) and math.isfinite(e.t_start) and math.isfinite(e.t_end), e
         if e.accepted:
             assert e.pressure_bar is not None and e.estimate_bar is not None
@@ -317,14 +323,16 @@ def _check_report(report: dict[str, Any], params: EstimatorParams) -> None:
         assert math.isfinite(wheel["spread_bar"])
         for o in wheel["observations"]:
             assert f.plausible_min_bar <= o["pressure_bar"] <= f.plausible_max_bar
-        assert all(e["reason"] in REJECT_REASONS for e in wheel["rejected_events"])
+        for e in wheel["rejected_events"]:
+            assert e["reason"] in REJECT_REASONS and e["reason"] != "fit_error", e
 
 
 def test_the_drives_make_what_the_properties_need() -> None:
-    """The generator does give accepted observations, fits and rejections of many kinds
-    (the properties above would hold vacuously otherwise)."""
+    """The generator does give accepted observations, fits of windows of many lengths
+    and rejections of many kinds (the properties above would hold vacuously otherwise)."""
     seen: set[str] = set()
     accepted = 0
+    lengths: set[float] = set()  # of the accepted (fitted) events: the fit's windows vary
 
     @settings(max_examples=25, deadline=None, derandomize=True, database=None)
     @given(drive=drives(), disturb=st.sampled_from([0, 3, 12]))
@@ -334,8 +342,10 @@ def test_the_drives_make_what_the_properties_need() -> None:
         t, values, times = _rows(est, drive, disturb)
         for _, evs in est.tick_many(t, values, times):
             accepted += sum(e.accepted for e in evs)
+            lengths.update(round(e.t_end - e.t_start, 2) for e in evs if e.accepted)
             seen.update(e.reason for e in evs if e.reason)
 
     collect()
     assert accepted > 0
+    assert len(lengths) >= 3, lengths
     assert len(seen) >= 4, seen
