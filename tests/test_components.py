@@ -64,4 +64,10 @@ def test_the_default_profile_beats_the_thesis(
     fit = replay_log(path, parse_config("")).report
     err_thesis = abs(thesis["wheels"]["FL"]["estimate_bar"] - 0.55)
     err_fit = abs(fit["wheels"]["FL"]["estimate_bar"] - 0.55)
-    assert err_fit < 0.03 < err_thesis
+    # measured: 0.0078 bar (estimate 0.5578), as docs/accuracy.md's 0.003 - 0.012 on the
+    # simulator; each of the six observations within 0.010 bar of the truth
+    assert err_fit < 0.015, fit["wheels"]["FL"]
+    for o in fit["wheels"]["FL"]["observations"]:
+        assert abs(o["pressure_bar"] - 0.55) < 0.02, o
+    # measured: 0.299 bar low (it reads the pressure 0.5 s before the onset)
+    assert err_thesis > 0.2

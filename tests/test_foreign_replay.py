@@ -4,9 +4,9 @@ The drive (``apest simulate``) is re-encoded onto the coach's buses
 (tests/foreign_layout.py: 11-bit ids, Motorola wheel speeds at 50 Hz, multiplexed
 kPa pressures, value-table flags, two DBCs, unrelated traffic with a 29-bit
 namesake of the pressure id). Against the same drive in apest's layout with the
-same speed samples (every other wheel-speed frame), the estimates agree within
-0.005 bar and every event has the same outcome; the bulk replay gives the
-streaming one's report exactly.
+same speed samples (every other wheel-speed frame), every raw value is the same,
+so the estimates are the same to the last bit and every event has the same
+outcome; the bulk replay gives the streaming one's report exactly.
 """
 
 from __future__ import annotations
@@ -20,8 +20,6 @@ import pytest
 from apest.config import load_config, parse_config
 from apest.replay.bulk import fast_replay_log
 from apest.replay.streaming import replay_log
-
-TOLERANCE_BAR = 0.005
 
 
 def _decimated(src: Path, dst: Path, every: int) -> None:
@@ -79,14 +77,17 @@ def test_foreign_bus_gives_the_estimates_of_apests_layout(drive: dict[str, Any])
     for w, r in ref["wheels"].items():
         assert r["estimate_bar"] is not None
         n_obs += len(r["observations"])
-        assert abs(ours["wheels"][w]["estimate_bar"] - r["estimate_bar"]) <= TOLERANCE_BAR, w
+        # equal: the same raw values in another layout (measured: a difference of 0.0)
+        assert ours["wheels"][w]["estimate_bar"] == r["estimate_bar"], w
+        assert ours["wheels"][w]["observations"] == r["observations"], w
         assert ours["wheels"][w]["state"] == r["state"]
     assert n_obs >= 20  # enough events for the comparison to mean something
     assert _events(ours) == _events(ref)
-    # the estimates are the truth's, too (the decoding did not just agree on garbage)
+    # the estimates are the truth's, too (the decoding did not just agree on garbage):
+    # measured within 0.0056 bar (RL, RR; FL 0.0052, FR 0.00003)
     for w, r in ours["wheels"].items():
         truth = drive["truth"]["wheels"][w]["application_pressure_bar"]
-        assert abs(r["estimate_bar"] - truth) < 0.1, w
+        assert abs(r["estimate_bar"] - truth) < 0.012, w
 
 
 def test_foreign_bus_bulk_equals_streaming(drive: dict[str, Any]) -> None:
@@ -115,13 +116,15 @@ def test_hydraulic_car_one_pressure_for_every_wheel(drive: dict[str, Any]) -> No
     assert min(counts.values()) >= 10, counts
     for w, r in report["wheels"].items():
         truth = drive["truth"]["wheels"][w]["application_pressure_bar"]
-        assert r["state"] == "valid" and abs(r["estimate_bar"] - truth) < 0.06, w
+        # measured: within 0.014 bar (RL; FL 0.011, FR 0.005, RR 0.001)
+        assert r["state"] == "valid" and abs(r["estimate_bar"] - truth) < 0.025, w
     # against the same drive in apest's layout with FL's pressure for every wheel (at 100 Hz,
-    # where the car has 50 Hz and coarser speeds: close, not equal)
+    # where the car has 50 Hz and coarser speeds: close, not equal; measured within 0.014
+    # bar: RR 0.0138, RL 0.0131, FL 0.0096, FR 0.0029)
     common = "".join(
         f'[wheels.{w}]\npressure = "EBS_BrakePressures.BrakePressureFL"\n'
         for w in ("FL", "FR", "RL", "RR")
     )
     ref = fast_replay_log(log, parse_config(common)).report
     for w, r in ref["wheels"].items():
-        assert abs(report["wheels"][w]["estimate_bar"] - r["estimate_bar"]) < 0.03, w
+        assert abs(report["wheels"][w]["estimate_bar"] - r["estimate_bar"]) < 0.025, w
