@@ -2,12 +2,13 @@
 
 Physics the tolerances come from: eq. 36 with h = 50 is a centred difference, so
 the acceleration the method assigns to a sample already contains the speed h dt =
-0.5 s later. The point of deviation therefore lies *before* the true onset by up to
-0.5 s, never much after it, and the pressure read there is low by up to
-ramp_rate * 0.5 s. With the synthetic 1 bar/s ramp and application pressures of
-0.35 - 0.50 bar, the onset comes 0.35 - 0.5 s after the pressure starts to rise, so
-the method can only report a pressure between ~0 and the application pressure:
-these tests check timing and bounds, not accuracy the method cannot have.
+0.5 s later. The thesis profile's point of deviation therefore lies before the true
+onset by up to 0.5 s, never after it; with the synthetic 1 bar/s ramp and
+application pressures of 0.35 - 0.50 bar the onset comes 0.35 - 0.5 s after the
+pressure starts to rise, so the thesis reads the pressure at the event's very first
+samples (0.01 - 0.02 bar). The default profile's event fit places the onset itself,
+within a few hundredths of a second and of a bar. The windows below are the
+measured ones with a margin (see ``WINDOWS``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import json
 import math
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,8 +34,32 @@ from apest.replay.streaming import StrictError, replay_log
 REPO = Path(__file__).resolve().parents[1]
 DB = cantools.database.load_file(str(REPO / "dbc" / "apest.dbc"))
 H_DT = 0.5  # s: h = 50 samples at 100 Hz
-EARLY, LATE = H_DT, 0.3  # detection within [onset - 0.5 s, onset + 0.3 s]
 EVENTS = 3
+
+
+@dataclass(frozen=True)
+class Window:
+    """Where a profile's observations fall: the time of each against the true onset
+    (s), and its pressure, against the wheel's application pressure (``app + lo`` to
+    ``app + hi``) or, ``absolute``, in bar."""
+
+    t_lo: float
+    t_hi: float
+    p_lo: float
+    p_hi: float
+    absolute: bool = False
+
+
+WINDOWS = {
+    # measured (synthlog, noise 0.01 km/h, seed 1; both drives, every wheel): t - onset
+    # -0.025 .. +0.075 s, p - app -0.032 .. +0.066 bar. The margins leave room for a few
+    # ms of tick placement (a few thousandths of a bar on the 1 bar/s ramp), not for a
+    # reading 0.1 bar off.
+    "default": Window(-0.06, 0.11, -0.06, 0.095),
+    # measured: t - onset -0.49 .. -0.34 s (the 0.5 s look-ahead of eq. 36), p 0.010 ..
+    # 0.020 bar, i.e. the first samples of the 1 bar/s ramp
+    "thesis": Window(-H_DT, -0.3, 0.005, 0.035, absolute=True),
+}
 STATES = {"init", "learning", "valid", "stale", "fault"}
 
 
@@ -95,15 +121,16 @@ def _detections(w: dict[str, Any]) -> list[tuple[float, float | None]]:
 
 
 def _assert_near_onsets(
-    w: dict[str, Any], onsets: list[float], app: float, *, observations: bool
+    w: dict[str, Any], onsets: list[float], app: float, profile: str, *, observations: bool
 ) -> None:
+    win = WINDOWS[profile]
     points: list[tuple[float, float | None]] = list(_obs(w)) if observations else _detections(w)
     assert len(points) == len(onsets), (points, onsets)
+    base = 0.0 if win.absolute else app
     for (t, p), onset in zip(points, onsets, strict=True):
-        assert onset - EARLY <= t <= onset + LATE, (t - onset, p)
+        assert onset + win.t_lo <= t <= onset + win.t_hi, (t - onset, p)
         if p is not None:
-            # read on the 1 bar/s ramp up to 0.5 s early, or at most 0.3 s late
-            assert app - 1.0 * H_DT - 0.001 <= p <= app + 1.0 * LATE, p
+            assert base + win.p_lo <= p <= base + win.p_hi, (p, app)
 
 
 def _obs(w: dict[str, Any]) -> list[tuple[float, float]]:
@@ -116,7 +143,7 @@ def test_thesis_single_wheel_observations_at_the_onsets(reports: dict, logs: dic
     fl = report["wheels"]["FL"]
     onsets = [o["FL"] for o in truth["onsets"]]
     assert len(onsets) == EVENTS
-    _assert_near_onsets(fl, onsets, truth["app_bar"]["FL"], observations=True)
+    _assert_near_onsets(fl, onsets, truth["app_bar"]["FL"], "thesis", observations=True)
     assert fl["state"] == "learning"  # 3 of the 5 observations that make it valid
     assert fl["estimate_bar"] is not None
     for name in ("FR", "RL", "RR"):  # never braked: no events at all
@@ -131,7 +158,7 @@ def test_thesis_all_wheels_observations_at_their_onsets(reports: dict, logs: dic
     for name in synthlog.WHEELS:
         onsets = [o[name] for o in truth["onsets"]]
         _assert_near_onsets(
-            report["wheels"][name], onsets, truth["app_bar"][name], observations=True
+            report["wheels"][name], onsets, truth["app_bar"][name], "thesis", observations=True
         )
 
 
@@ -144,24 +171,31 @@ def test_default_profile_detects_every_event_near_its_onset(
     for wheel in truth["onsets"][0]:
         onsets = [o[wheel] for o in truth["onsets"]]
         _assert_near_onsets(
-            report["wheels"][wheel], onsets, truth["app_bar"][wheel], observations=False
+            report["wheels"][wheel], onsets, truth["app_bar"][wheel], "default", observations=False
         )
 
 
-def test_bug_default_profile_declares_healthy_brakes_faulty(reports: dict, logs: dict) -> None:
-    # BUG (design, default profile): on a clean drive with 1 bar/s brake ramps the
-    # h = 50 look-ahead puts the point of deviation at the very start of each event
-    # (pressure 0.01 bar), the default plausibility window (>= 0.05 bar) rejects every
-    # one as implausible_observation, and after fault_after = 3 events every braked
-    # wheel reports state "fault": a healthy truck is flagged faulty and never learns.
+def test_default_profile_learns_healthy_brakes_instead_of_declaring_them_faulty(
+    reports: dict, logs: dict
+) -> None:
+    """The bug this guards (design, default profile, once): on a clean drive with 1 bar/s
+    ramps the h = 50 look-ahead put the point of deviation at the event's first sample
+    (0.01 bar), the plausibility window (>= 0.05 bar) rejected every event as
+    implausible_observation, and after fault_after = 3 of them every braked wheel said
+    "fault": a healthy truck flagged faulty that never learned. Now every event is an
+    observation at the onset and the estimate is the application pressure."""
     for name in ("single", "all"):
         report = reports[(name, "default")]
         truth = logs[name][1]
         for wheel in truth["onsets"][0]:
             w = report["wheels"][wheel]
-            assert w["state"] != "fault", (name, wheel, w["rejected_events"])
+            app = truth["app_bar"][wheel]
+            assert w["rejected_events"] == [], (name, wheel)
+            assert w["state"] == "learning", (name, wheel)  # 3 of the 5 that make it valid
             onsets = [o[wheel] for o in truth["onsets"]]
-            _assert_near_onsets(w, onsets, truth["app_bar"][wheel], observations=True)
+            _assert_near_onsets(w, onsets, app, "default", observations=True)
+            # measured: within 0.058 bar of app (RL, whose readings are the highest)
+            assert abs(w["estimate_bar"] - app) <= 0.075, (name, wheel, w["estimate_bar"])
 
 
 def test_replay_is_deterministic(logs: dict, reports: dict) -> None:
@@ -318,7 +352,7 @@ def test_log_gap_during_an_event_rejects_it_as_stale(logs: dict, tmp_path: Path)
     fl = result.report["wheels"]["FL"]
     assert [r["reason"] for r in fl["rejected_events"]] == ["stale_inputs"]
     onsets = [o["FL"] for o in truth["onsets"]][1:]
-    _assert_near_onsets(fl, onsets, truth["app_bar"]["FL"], observations=True)
+    _assert_near_onsets(fl, onsets, truth["app_bar"]["FL"], "thesis", observations=True)
     assert result.events and result.ticks > 0
 
 
