@@ -184,9 +184,8 @@ def test_preset_matches_pgn_whatever_priority_and_sender(tmp_path: Path) -> None
 
 
 def test_preset_is_packaged_with_its_dbc() -> None:
-    packaged = DATA_DIR / "j1939.dbc"
-    if not packaged.exists():
-        pytest.skip("apest/data/j1939.dbc (link to dbc/j1939.dbc) not wired in yet")
+    packaged = DATA_DIR / "j1939.dbc"  # the project's own file: missing is a failure
+    assert packaged.is_file(), f"{packaged} (a link to dbc/j1939.dbc) is missing"
     assert packaged.read_bytes() == J1939_DBC.read_bytes()
     cfg = parse_config('preset = "j1939"\n', source="test", base_dir=Path("/nonexistent"))
     assert cfg.dbc_path().resolve() == J1939_DBC.resolve()

@@ -3,12 +3,14 @@
 ``verify`` checks that ExecStart's program exists, so the test verifies a copy
 whose ExecStart runs this checkout's installed ``apest`` (the venv's) instead of
 /opt/apest/bin/apest. Skipped only where systemd-analyze is missing (Debian
-package ``systemd``).
+package ``systemd``), and never under ``make test``, whose CI installs it; the
+offline security check only where systemd is older than 250, which lacks it.
 """
 
 from __future__ import annotations
 
 import configparser
+import os
 import re
 import shutil
 import subprocess
@@ -20,13 +22,28 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 UNITS = REPO / "systemd"
 ANALYZE = shutil.which("systemd-analyze")
-needs_analyze = pytest.mark.skipif(ANALYZE is None, reason="systemd-analyze not installed")
+# make test (APEST_REQUIRE_VM=1) runs where .ci/run installed systemd: no skip there
+needs_analyze = pytest.mark.skipif(
+    ANALYZE is None and not os.environ.get("APEST_REQUIRE_VM"),
+    reason="systemd-analyze not installed (Debian package systemd)",
+)
+#: the first systemd whose `systemd-analyze security` has --offline
+OFFLINE_SECURITY_SINCE = 250
+
+
+def systemd_version() -> int:
+    """The major version `systemd-analyze --version` prints ("systemd 252 (252.39-1)")."""
+    out = run_analyze("--version").stdout
+    m = re.match(r"systemd (\d+)", out)
+    assert m, f"systemd-analyze --version printed {out[:200]!r}"
+    return int(m.group(1))
 
 
 def installed_apest() -> str:
     exe = Path(sys.executable).parent / "apest"
     found = str(exe) if exe.exists() else shutil.which("apest")
     if found is None:
+        assert not os.environ.get("APEST_REQUIRE_VM"), "make test installed no apest script"
         pytest.skip("no installed apest script (pip install -e . first)")
     return found
 
@@ -49,7 +66,9 @@ def directives(text: str) -> dict[str, list[str]]:
 
 
 def run_analyze(*args: str) -> subprocess.CompletedProcess[str]:
-    assert ANALYZE is not None
+    assert ANALYZE is not None, (
+        "systemd-analyze is missing (make test needs Debian package systemd)"
+    )
     return subprocess.run(
         [ANALYZE, *args], capture_output=True, text=True, timeout=120, check=False
     )
@@ -78,10 +97,12 @@ def test_verify_catches_a_bad_unit(tmp_path: Path) -> None:
 
 @needs_analyze
 def test_security_exposure_is_low(tmp_path: Path) -> None:
+    version = systemd_version()
+    if version < OFFLINE_SECURITY_SINCE:  # the environment lacks the check: nothing else
+        pytest.skip(f"systemd {version} has no `systemd-analyze security --offline`")
     res = run_analyze("security", "--offline=yes", "--no-pager", str(unit_copy(tmp_path)))
     m = re.search(r"Overall exposure level for apest\.service: ([0-9.]+)", res.stdout)
-    if m is None:
-        pytest.skip(f"this systemd-analyze has no offline security check: {res.stderr[-200:]}")
+    assert m is not None, f"no exposure level for the unit: {res.stdout[-300:]} {res.stderr[-300:]}"
     # 1.2 when the unit was written (issue 20): the fault handling added nothing to it
     assert float(m.group(1)) <= 1.2, res.stdout
 
