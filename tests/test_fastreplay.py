@@ -370,6 +370,11 @@ def test_takes_replay_logs_arguments(drive: Path, tmp_path: Path) -> None:
 
 FUZZ_EXAMPLES = int(os.environ.get("APEST_FUZZ_EXAMPLES", "40"))
 _CHARS = " \t#.()R_\r\n\x00\u00e9F0a9-"
+# the drive's lines from t = 3 s to 9.75 s: the 3 s of rolling the fit's window needs
+# (onset.pre_s), the first braking (6 - 8.9 s) and its end, so that the fuzzed logs reach
+# the event logic and the fit in both profiles (lines 2000-2400, t = 5-6 s, ended before
+# the first braking: 0 events)
+FUZZ_LINES = slice(1200, 3900)
 
 
 @settings(
@@ -380,17 +385,19 @@ _CHARS = " \t#.()R_\r\n\x00\u00e9F0a9-"
 @given(
     edits=st.lists(
         st.tuples(
-            st.integers(0, 399),
+            st.integers(0, FUZZ_LINES.stop - FUZZ_LINES.start - 1),
             st.sampled_from(["insert", "delete", "swap", "dup", "shift"]),
             st.integers(0, 60),
             st.sampled_from(list(_CHARS)),
         ),
         max_size=12,
     ),
-    chunk=st.integers(64, 5000),
+    # chunks of a few lines and more (test_chunk_boundaries_change_nothing takes 64 bytes:
+    # a small chunk costs the bulk replay its per-chunk overhead ~2000 times here)
+    chunk=st.integers(2048, 32768),
 )
 def test_same_on_fuzzed_logs(drive: Path, tmp_path: Path, edits: list[Any], chunk: int) -> None:
-    lines = _lines(drive)[2000:2400]
+    lines = _lines(drive)[FUZZ_LINES]
     for i, op, pos, ch in edits:
         ln = lines[i]
         if op == "insert":
@@ -407,11 +414,26 @@ def test_same_on_fuzzed_logs(drive: Path, tmp_path: Path, edits: list[Any], chun
                 lines[i] = f"({float(stamp[1:]) + (pos - 30) * 0.1:.6f}){rest}"
     p = tmp_path / "fuzz.log"
     p.write_bytes("\n".join(lines).encode("utf-8"))
-    cfg = load_config(profile="thesis")
-    a = replay_log(p, cfg)
-    b = fast_replay_log(p, cfg, chunk_bytes=chunk)
-    assert json.dumps(a.report) == json.dumps(b.report)
-    assert a.bad_lines == b.bad_lines
+    for profile in ("default", "thesis"):
+        cfg = load_config(profile=profile)
+        a = replay_log(p, cfg)
+        b = fast_replay_log(p, cfg, chunk_bytes=chunk)
+        assert json.dumps(a.report) == json.dumps(b.report)
+        assert a.bad_lines == b.bad_lines
+        assert a.events == b.events
+        # the fuzzed log still reaches the braking, unless an edit moved the log's clock
+        # (a shifted stamp, or a digit or the point of one lost), which can leave no event
+        assert len(a.events) > 0 or _clock_jumps(lines), profile
+
+
+def _clock_jumps(lines: list[str]) -> bool:
+    """Whether two successive frames' stamps lie more than 0.5 s apart (the drive's are
+    at most 10 ms apart)."""
+    stamps = []
+    for line in lines:
+        with contextlib.suppress(ValueError):
+            stamps.append(parse_line(line).t)
+    return any(abs(b - a) > 0.5 for a, b in itertools.pairwise(stamps))
 
 
 def _schedule_oracle(ts: list[float], dt: float, stale_ticks: int) -> list[tuple[float, int]]:
