@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -34,7 +35,15 @@ def _drive(est: Estimator, seed: int, n: int, disturb: int) -> Rows:
     times = np.repeat((t - 0.004)[:, None], len(idx), axis=1)
     wheels = [w.name for w in est.params.wheels]
     press = np.zeros(n)
-    for start in range(int(rng.integers(150, 350)), n - 200, int(rng.integers(300, 520))):
+    # events 3.5 - 7 s apart (an event lasts up to 2.2 s; the reference then needs 100
+    # free samples more): most have a full reference and are fitted, a few start too
+    # soon after the last (short_pre_braking). With gaps of 3 - 5.2 s and the first
+    # event at 1.5 s, 5 of 8 seeds had no accepted event under the default profile.
+    starts, start = [], int(rng.integers(250, 400))
+    while start < n - 200:
+        starts.append(start)
+        start += int(rng.integers(350, 700))
+    for start in starts:
         ramp = np.clip(np.arange(n - start) * rng.uniform(0.008, 0.02), 0.0, 1.2)
         hold = int(rng.integers(20, 120))
         down = np.clip(1.2 - (np.arange(n - start) - 60 - hold) * 0.03, 0.0, 1.2)
@@ -58,8 +67,8 @@ def _drive(est: Estimator, seed: int, n: int, disturb: int) -> Rows:
         for i in np.flatnonzero(rep)[1:]:
             values[i, c], times[i, c] = values[i - 1, c], times[i - 1, c]
     names = list(idx)
-    for _ in range(disturb):
-        a = int(rng.integers(0, n - 10))
+    for _ in range(disturb):  # after the first 8 s, so that the first events stay clean
+        a = int(rng.integers(800, n - 10))
         b = min(n, a + int(rng.integers(1, 160)))
         kind = rng.integers(0, 6)
         col = idx[names[int(rng.integers(0, len(names)))]]
@@ -162,6 +171,8 @@ def test_blocks_equal_ticks(
             got.extend(evs)
         got_published.extend(_published_by_marks(marks, b - a))
     assert got == expected
+    # the drive does reach the observations (the first 8 s carry no disturbance)
+    assert any(e.accepted for e in expected), [e.reason for e in expected]
     assert got_published == published
     assert _state(bulk) == _state(one)
     for i in range(n, n + 300):  # the state left behind carries on alike
@@ -169,10 +180,16 @@ def test_blocks_equal_ticks(
     assert _state(bulk) == _state(one)
 
 
-def test_a_drive_has_events_of_every_kind() -> None:
-    """The generator above does make what the property needs: events, accepted and not."""
-    est = Estimator(PROFILES["thesis"])
-    rows = _drive(est, 3, 2400, 6)
-    events = [e for i in range(2400) for e in _tick(est, rows, i)]
-    assert any(e.accepted for e in events) and any(not e.accepted for e in events)
-    assert not any(e.pressure_bar is not None and math.isnan(e.pressure_bar) for e in events)
+@pytest.mark.parametrize("profile", ["thesis", "default"])
+def test_a_drive_has_events_of_every_kind(profile: str) -> None:
+    """The generator above does make what the property needs, in both profiles: events,
+    accepted ones in every drive, and rejections of several kinds."""
+    reasons: set[str] = set()
+    for seed in (0, 2, 3, 17, 999, 4242, 7777, 10_000):
+        est = Estimator(PROFILES[profile])
+        rows = _drive(est, seed, 2400, 6)
+        events = [e for i in range(2400) for e in _tick(est, rows, i)]
+        assert sum(e.accepted for e in events) >= 3, (seed, [e.reason for e in events])
+        reasons.update(e.reason for e in events if e.reason)
+        assert not any(e.pressure_bar is not None and math.isnan(e.pressure_bar) for e in events)
+    assert len(reasons) >= 4, reasons
