@@ -7,8 +7,10 @@ these properties are what makes its report equal the streaming replay's.
 from __future__ import annotations
 
 import math
+import statistics
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -77,7 +79,13 @@ def test_reference_load_equals_updates(window: int, xs: list[float], extra: list
     for x in extra:
         a.update(x)
         b.update(x)
-    assert a.values() == b.values() and a.stats() == window_stats((xs + extra)[-window:])
+    tail = (xs + extra)[-window:]
+    assert a.values() == b.values() == tail and a.stats() == b.stats()
+    # against an independent oracle (statistics: exact rational arithmetic), to rounding
+    mean, std = a.stats()
+    assert mean == pytest.approx(statistics.fmean(tail) if tail else 0.0, abs=1e-12)
+    assert std == pytest.approx(statistics.pstdev(tail) if tail else 0.0, abs=1e-12)
+    assert window_stats(tail) == (mean, std)
 
 
 zs = st.lists(st.floats(-4.0, 4.0, allow_nan=False), max_size=40)
