@@ -110,17 +110,33 @@ def test_random_bytes_never_raise(blob: bytes, fmt: str) -> None:
         _check(path, fmt)
 
 
+#: each binary or compressed format's magic, and the words its damage is named by
+DAMAGED = {
+    b"LOGG": "BLF file",
+    b"SQLite format 3\x00": "SQLite",
+    b"\x1f\x8b": "compressed file",
+    b"BZh": "compressed file",
+    b"\xfd7zXZ\x00": "compressed file",
+}
+
+
 @settings(max_examples=200, deadline=None)
-@given(
-    magic=st.sampled_from([b"LOGG", b"SQLite format 3\x00", b"\x1f\x8b", b"BZh", b"\xfd7zXZ\x00"]),
-    blob=st.binary(max_size=600),
-)
-def test_binary_and_compressed_garbage_never_raises(magic: bytes, blob: bytes) -> None:
+@given(magic=st.sampled_from(sorted(DAMAGED)), blob=st.binary(max_size=600))
+def test_binary_and_compressed_garbage_is_named_as_damaged(magic: bytes, blob: bytes) -> None:
+    """Garbage behind a format's magic never raises and is never silently empty: the
+    reader reports one malformed line naming the format's damage (after any frames
+    it could read, each a valid one)."""
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "fuzz.bin"
         path.write_bytes(magic + blob)
         items = list(iter_log(path))
-        assert all(isinstance(x, Frame | BadLine) for x in items)
+    assert items, "the damaged file was read as an empty log"
+    *frames, last = items
+    assert isinstance(last, BadLine) and last.category == "malformed", last
+    assert DAMAGED[magic] in last.reason, last.reason
+    for x in frames:
+        assert isinstance(x, Frame), x
+        assert 0 <= x.can_id < (1 << 29 if x.extended else 1 << 11) and len(x.data) <= 64
 
 
 class _Scripted(Dialect):
