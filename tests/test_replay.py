@@ -265,6 +265,19 @@ def test_bad_lines_counted_with_line_numbers(logs: dict, tmp_path: Path) -> None
     assert result.frames == 2000
 
 
+def test_never_seen_messages_are_the_ones_never_seen(logs: dict, tmp_path: Path) -> None:
+    """A message seen once is seen; one never seen is named (both replays)."""
+    vehicle = f" {DB.get_message_by_name('EBS_Vehicle').frame_id:08X}#"
+    lines = logs["single"][0].read_text(encoding="ascii").splitlines()[:2000]
+    first = next(i for i, line in enumerate(lines) if vehicle in line)
+    once, never = tmp_path / "once.log", tmp_path / "never.log"
+    once.write_text("\n".join(ln for i, ln in enumerate(lines) if i == first or vehicle not in ln))
+    never.write_text("\n".join(ln for ln in lines if vehicle not in ln))
+    for replay in (replay_log, fast_replay_log):
+        assert replay(once, load_config()).report["never_seen_messages"] == []
+        assert replay(never, load_config()).report["never_seen_messages"] == ["EBS_Vehicle"]
+
+
 def test_strict_stops_at_the_first_bad_line(logs: dict, tmp_path: Path) -> None:
     path = tmp_path / "bad.log"
     _with_bad_lines(logs["single"][0], path, BAD)
