@@ -18,7 +18,7 @@ export UV_COMPILE_BYTECODE := 1
 # the tests that build apest's wheel find uv here
 export APEST_UV := $(abspath $(UV))
 
-.PHONY: demo test check lint typecheck unit vm bench lock test-latest freeze clean
+.PHONY: demo test check lint typecheck unit vm bench lock test-latest freeze clean mutants mutation
 
 $(UV): requirements/uv.txt
 	test -x $(TOOLS)/bin/python || $(PYTHON) -m venv $(TOOLS)
@@ -53,6 +53,17 @@ unit: $(STAMP)
 # under make test the VM tests must run: one that cannot boot fails, it does not skip
 test: $(STAMP)
 	APEST_REQUIRE_VM=1 $(MAKE) --no-print-directory check
+
+# Planted bugs (tests/mutants/bugs.toml): each must fail a test; .ci/run runs this
+# after make test (docs/testing.md).
+mutants: $(STAMP)
+	$(BIN)/python tests/mutants/plant.py
+
+# Mutation testing of apest/core with mutmut, one module at a time, outside CI (long):
+# `make mutation MODULE=weco` for one; without MODULE, every core module in turn.
+MODULE ?=
+mutation: $(STAMP)
+	$(BIN)/python tests/mutants/mutation.py $(MODULE)
 
 # The installed versions, one line each, and their hash (CI prints both).
 freeze: $(STAMP)

@@ -4,10 +4,12 @@ that drives the estimator core by hand for the event-logic tests."""
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import Phase, settings
 
 from apest.core.estimator import Estimator
 from apest.core.event import EventResult
@@ -25,6 +27,14 @@ from apest.core.wheel import WheelEstimator
 _TESTS = str(Path(__file__).resolve().parent)
 if _TESTS not in sys.path:
     sys.path.insert(0, _TESTS)
+
+# The planted-bug and mutation runs (make mutants, make mutation) only need to know that
+# a property fails, not its smallest example: no shrinking, and no example database.
+if os.environ.get("APEST_NO_SHRINK"):
+    settings.register_profile(
+        "no_shrink", phases=(Phase.explicit, Phase.reuse, Phase.generate), database=None
+    )
+    settings.load_profile("no_shrink")
 
 
 # -- a hand-driven estimator rig for the event-logic tests ----------------------------
