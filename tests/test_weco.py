@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from apest.core.weco import WecoRules
 
@@ -176,3 +179,95 @@ def test_reset_forgets_history() -> None:
 def test_bad_arguments(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         WecoRules(**kwargs)
+
+
+# -- the block scan against the point updates, on runs and at the zone boundaries ------
+
+#: the zone boundaries themselves (where > and >= differ), both sides, and zero
+_LEVELS = st.sampled_from([-4.0, -3.0, -2.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0])
+#: runs of one value: long ones make rule 4 and the zone counts fire mid-block
+_RUNS = st.lists(
+    st.tuples(_LEVELS | st.floats(-4.0, 4.0, allow_nan=False), st.integers(1, 12)), max_size=10
+)
+
+
+def _points(runs: list[tuple[float, int]]) -> list[float]:
+    return [z for z, k in runs for _ in range(k)]
+
+
+def _state(w: WecoRules) -> tuple[int, ...]:
+    return (w._hi1, w._lo1, w._hi2, w._lo2, w._run)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    rules=st.sets(st.integers(1, 4), min_size=1),
+    side=st.sampled_from(["both", "lower"]),
+    before=_RUNS,
+    block=_RUNS,
+    after=_RUNS,
+)
+def test_scan_equals_updates_on_runs_and_boundaries(
+    rules: set[int],
+    side: str,
+    before: list[tuple[float, int]],
+    block: list[tuple[float, int]],
+    after: list[tuple[float, int]],
+) -> None:
+    """scan gives the first firing the updates give, and leaves the very state they
+    leave (bit histories and the run), whatever came before."""
+    one, bulk = WecoRules(rules, side), WecoRules(rules, side)
+    for z in _points(before):
+        assert one.update(z) == bulk.update(z)
+    zs = _points(block)
+    expected = None
+    for i, z in enumerate(zs):
+        rule = one.update(z)
+        if rule is not None:
+            expected = (i, rule)
+            break
+    assert bulk.scan(np.array(zs, dtype=float)) == expected
+    assert _state(bulk) == _state(one)
+    assert [one.update(z) for z in _points(after)] == [bulk.update(z) for z in _points(after)]
+
+
+def _scan_as_updates(rules: set[int], side: str, before: list[float], block: list[float]) -> None:
+    one, bulk = WecoRules(rules, side), WecoRules(rules, side)
+    for z in before:
+        one.update(z)
+        bulk.update(z)
+    expected = None
+    for i, z in enumerate(block):
+        if (rule := one.update(z)) is not None:
+            expected = (i, rule)
+            break
+    assert bulk.scan(np.array(block, dtype=float)) == expected, (before, block)
+    assert _state(bulk) == _state(one), (before, block)
+
+
+@pytest.mark.parametrize("rule", [2, 3])
+def test_scan_counts_every_point_before_the_block(rule: int) -> None:
+    """Every pattern of the last four points before the block and the first four in it
+    (beyond the rule's zone or not): the zone counts straddle the block's start."""
+    beyond = -2.5 if rule == 2 else -1.5
+    for k in range(256):
+        pts = [beyond if k >> b & 1 else 0.0 for b in range(8)]
+        _scan_as_updates({rule}, "both", [0.0, *pts[:4]], pts[4:])
+
+
+@pytest.mark.parametrize(
+    ("before", "block"),
+    [
+        ([], [0.5] * 5 + [0.0] + [0.5] * 4),  # a zero breaks a run of 9 (rule 4)
+        ([], [-0.5] * 5 + [0.0] + [-0.5] * 4),
+        ([0.5], [0.5] * 8),  # a run of one before the block goes on in it: 9
+        ([-0.5], [-0.5] * 8),
+        ([-0.5], [0.5] * 8),  # the other side: the run starts anew
+        ([0.5] * 3, [0.3, 0.2, 0.1, 0.4, 0.2, 0.1, 0.0]),  # the block ends on the mean
+        ([], [0.5, -0.5] * 4 + [0.0]),
+    ],
+)
+def test_scan_carries_the_run_across_the_block(before: list[float], block: list[float]) -> None:
+    for side in ("both", "lower"):
+        _scan_as_updates({4}, side, before, block)
+        _scan_as_updates({1, 4}, side, before, block)
