@@ -26,22 +26,30 @@ def _same(a: float | None, b: float) -> bool:
     return (a is None and math.isnan(b)) or (a is not None and a == b)
 
 
-@settings(max_examples=80, deadline=None)
+#: runs of timestamp steps: regular, jittered, and none at all (the speed frames
+#: stopped) for up to 14 samples, which gives spans of zero over the 2h window
+steps = st.lists(st.tuples(st.sampled_from([0.0, 0.01, 0.013]), st.integers(1, 14)), min_size=1)
+
+
+@settings(max_examples=120, deadline=None)
 @given(
     h=st.integers(1, 6),
     use_t=st.booleans(),
     blocks=st.lists(speeds, min_size=1, max_size=4),
-    jitter=st.integers(0, 3),
+    runs=steps,
 )
 def test_derivative_update_many_equals_updates(
-    h: int, use_t: bool, blocks: list[list[float]], jitter: int
+    h: int, use_t: bool, blocks: list[list[float]], runs: list[tuple[float, int]]
 ) -> None:
     one = SymmetricDifference(h, 0.01, use_timestamps=use_t)
     bulk = SymmetricDifference(h, 0.01, use_timestamps=use_t)
-    k = 0
+    deltas = [d for d, n in runs for _ in range(n)]
+    k, t = 0, 0.0
     for block in blocks:
-        # repeated timestamps (no new frame) give a zero span somewhere
-        ts = [0.01 * ((k + i) // (1 + jitter % 2)) for i in range(len(block))]
+        ts = []
+        for i in range(len(block)):
+            t += deltas[(k + i) % len(deltas)]
+            ts.append(t)
         k += len(block)
         expected = [one.update(v, t) for v, t in zip(block, ts, strict=True)]
         got = bulk.update_many(np.array(block, dtype=float), np.array(ts, dtype=float))

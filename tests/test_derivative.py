@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import random
+import warnings
 
+import numpy as np
 import pytest
 
 from apest.core.delay import DelayLine
@@ -110,3 +112,27 @@ def test_reset_forgets_history() -> None:
 def test_h_must_be_positive() -> None:
     with pytest.raises(ValueError, match="h must be >= 1"):
         SymmetricDifference(h=0)
+
+
+def test_the_defaults_are_eq_36s() -> None:
+    """h = 50 samples at dt = 0.01 s (100 Hz): a speed rising 3.6 km/h per second
+    (1 m/s^2) gives 1.0 once 2h + 1 samples are in, and not before."""
+    d = SymmetricDifference()
+    assert d.h == 50 and not d.settled and d.value is None
+    out = [d.update(0.036 * k, 0.01 * k) for k in range(101)]
+    assert out[99] is None and out[100] == pytest.approx(1.0, abs=1e-12)
+    assert d.settled
+
+
+def test_a_stalled_input_gives_zero_without_a_warning() -> None:
+    """The same timestamp for the whole window (the speed frames stopped): 0, in both
+    paths, and numpy does not warn of the division by the zero span."""
+    one = SymmetricDifference(h=2, dt=0.01, use_timestamps=True)
+    bulk = SymmetricDifference(h=2, dt=0.01, use_timestamps=True)
+    v, t = [10.0, 10.0, 11.0, 12.0, 13.0, 13.0], [1.0] * 6  # spans 0 with dv 0 and dv != 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        expected = [one.update(a, b) for a, b in zip(v, t, strict=True)]
+        got = bulk.update_many(np.array(v), np.array(t)).tolist()
+    assert expected == [None] * 4 + [0.0, 0.0]
+    assert got[4:] == [0.0, 0.0]
