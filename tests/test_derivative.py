@@ -129,7 +129,7 @@ def test_a_stalled_input_gives_zero_without_a_warning() -> None:
     paths, and numpy does not warn of the division by the zero span."""
     one = SymmetricDifference(h=2, dt=0.01, use_timestamps=True)
     bulk = SymmetricDifference(h=2, dt=0.01, use_timestamps=True)
-    v, t = [10.0, 10.0, 11.0, 12.0, 13.0, 13.0], [1.0] * 6  # spans 0 with dv 0 and dv != 0
+    v, t = [10.0] * 5 + [11.0], [1.0] * 6  # a span of 0 with dv = 0 (0/0), then dv != 0
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         expected = [one.update(a, b) for a, b in zip(v, t, strict=True)]

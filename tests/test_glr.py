@@ -86,10 +86,26 @@ def test_reset_and_latch() -> None:
     assert g.update(0.0) is True  # latched
     g.reset()
     assert g.alarm_index is None and g.change_index is None and g.statistic == 0.0
+    assert g.slope == 0.0
     assert g.update(0.0) is False
 
 
-@pytest.mark.parametrize("kwargs", [{"window": 0}, {"h": -1.0}])
-def test_rejects_bad_parameters(kwargs: dict[str, float]) -> None:
-    with pytest.raises(ValueError):
+def test_no_downward_ramp_has_no_slope() -> None:
+    g = RampGlr(window=5, h=1.0)
+    for z in (0.5, 1.0, 0.0, 2.0):
+        assert g.update(z) is False
+        assert g.statistic == 0.0 and g.slope == 0.0
+
+
+def test_the_defaults() -> None:
+    """A 0.5 s window at 100 Hz; h = 8.25, the threshold docs/observer.md measured."""
+    g = RampGlr()
+    assert (g.window, g.h) == (50, 8.25)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"), [({"window": 0}, "window must be >= 1, got 0"), ({"h": -1.0}, "h must be")]
+)
+def test_rejects_bad_parameters(kwargs: dict[str, float], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
         RampGlr(**kwargs)  # type: ignore[arg-type]

@@ -1,0 +1,157 @@
+"""Mutation testing of apest/core with mutmut, one module at a time (``make mutation``).
+
+mutmut changes the module's code in many small ways (an operator, a constant, a
+comparison, a dropped call: each change a *mutant*) and runs the tests that cover
+it against each; a mutant the tests pass *survived*. The score is the killed
+share. Runs are long and CPU-heavy, so they stay out of CI: one module at a time,
+against only the tests of :data:`TESTS` (the ones that exercise it), one worker.
+
+Each module runs in its own copy of the checkout, ``out/mutation/<module>/`` (kept,
+so ``mutmut results`` and ``mutmut show NAME`` work there afterwards), with the
+``[tool.mutmut]`` settings written into the copy's pyproject.toml; the summary goes
+to ``out/mutation/<module>.json`` and one line per module is printed:
+
+    .venv/bin/python tests/mutants/mutation.py weco reference   # these modules
+    .venv/bin/python tests/mutants/mutation.py                  # every core module
+
+docs/testing.md records the scores and explains each surviving mutant that is
+equivalent (changes nothing a caller can observe).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+OUT = ROOT / "out" / "mutation"
+COPY_SKIP = {".git", ".venv", ".tools", "out", "mutants", "__pycache__", ".mypy_cache",
+             ".ruff_cache", ".pytest_cache", ".hypothesis"}  # fmt: skip
+
+#: per core module, the tests that exercise it (mutmut runs only those that reach the
+#: mutated function, out of these). Ordered: the modules that other work is changing
+#: (issue 25: the filter and the event fit) come last. event.py and params.py hold
+#: dataclasses only: mutmut mutates functions, and finds nothing to change there.
+TESTS: dict[str, list[str]] = {
+    "weco": ["tests/test_weco.py", "tests/test_bulk_components.py"],
+    "reference": ["tests/test_reference.py", "tests/test_bulk_components.py"],
+    "derivative": ["tests/test_derivative.py", "tests/test_bulk_components.py"],
+    "delay": ["tests/test_delay.py", "tests/test_bulk_components.py"],
+    "signals": ["tests/test_signals.py", "tests/test_estimator.py"],
+    "history": ["tests/test_estimator.py", "tests/test_fit_error.py"],
+    "glr": ["tests/test_glr.py"],
+    "cusum": ["tests/test_cusum.py"],
+    "lag": ["tests/test_lag.py"],
+    "observer": ["tests/test_observer.py"],
+    "dequantize": ["tests/test_dequantize.py"],
+    "resample": ["tests/test_resample.py"],
+    "wheel": ["tests/test_wheel.py", "tests/test_estimator.py", "tests/test_tick_many.py"],
+    "estimator": ["tests/test_estimator.py", "tests/test_tick_many.py", "tests/test_fit_error.py"],
+    "recursive_filter": ["tests/test_recursive_filter.py"],
+    "onset_scores": ["tests/test_onset_fit.py"],
+    "onset_design": ["tests/test_onset_fit.py"],
+    "onset_fit": ["tests/test_onset_fit.py", "tests/test_fit_error.py"],
+}
+
+
+def _toml_list(xs: list[str]) -> str:
+    return "[" + ", ".join(json.dumps(x) for x in xs) + "]"
+
+
+def _prepare(module: str) -> Path:
+    """A fresh copy of the checkout for this module, its pyproject set up for mutmut."""
+    work = OUT / module
+    shutil.rmtree(work, ignore_errors=True)
+    shutil.copytree(ROOT, work, symlinks=True, ignore=lambda d, names: COPY_SKIP & set(names))
+    pyproject = work / "pyproject.toml"
+    tests = TESTS[module]
+    pyproject.write_text(
+        pyproject.read_text(encoding="utf-8")
+        + "\n[tool.mutmut]\n"
+        + 'source_paths = ["apest"]\n'
+        + f'only_mutate = ["apest/core/{module}.py"]\n'
+        + f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
+        + 'pytest_add_cli_args = ["-p", "no:randomly", "-p", "no:cacheprovider"]\n'
+        # the tests read the DBCs, docs and units of the checkout too
+        + 'also_copy = ["dbc", "docs", "systemd", "bench", "README.md", "DEVELOPERS.md"]\n'
+        + "use_git_change_detection = false\n"
+        + "use_setproctitle = false\n",
+        encoding="utf-8",
+    )
+    return work
+
+
+def _statuses(work: Path, module: str) -> dict[str, int | None]:
+    """Each mutant's exit code from mutmut's record (1 killed, 0 survived, ...)."""
+    meta = work / "mutants" / "apest" / "core" / f"{module}.py.meta"
+    doc = json.loads(meta.read_text(encoding="utf-8"))
+    codes: dict[str, int | None] = doc["exit_code_by_key"]
+    return codes
+
+
+def run(module: str) -> dict[str, object]:
+    """Run mutmut on one core module; return (and save) its summary."""
+    work = _prepare(module)
+    env = dict(os.environ, APEST_NO_SHRINK="1", APEST_SKIP_VM="1")
+    env.pop("APEST_REQUIRE_VM", None)
+    env.pop("PYTHONPATH", None)
+    t0 = time.perf_counter()
+    mutmut = Path(sys.executable).with_name("mutmut")
+    log = OUT / f"{module}.log"
+    with open(log, "w", encoding="utf-8") as fh:
+        subprocess.run(
+            [str(mutmut), "run", "--max-children", "1"],
+            cwd=work, env=env, stdout=fh, stderr=subprocess.STDOUT, check=False,
+        )  # fmt: skip
+    seconds = time.perf_counter() - t0
+    codes = _statuses(work, module)
+    killed = sorted(k for k, c in codes.items() if c in (1, 3))
+    survived = sorted(k for k, c in codes.items() if c == 0)
+    timeout = sorted(k for k, c in codes.items() if c in (24, 36, 152, 255, -24))
+    other = sorted(k for k in codes if k not in {*killed, *survived, *timeout})
+    # a timeout is a mutant that made the tests hang or crawl: the tests noticed it
+    score = (len(killed) + len(timeout)) / len(codes) if codes else 0.0
+    summary: dict[str, object] = {
+        "module": f"apest/core/{module}.py",
+        "mutants": len(codes),
+        "killed": len(killed),
+        "timeout": len(timeout),
+        "survived": survived,
+        "other": {k: codes[k] for k in other},
+        "score_pct": round(100 * score, 1),
+        "seconds": round(seconds),
+        "tests": TESTS[module],
+    }
+    (OUT / f"{module}.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("modules", nargs="*", help=f"core modules (default: all): {', '.join(TESTS)}")
+    args = ap.parse_args(argv)
+    unknown = [m for m in args.modules if m not in TESTS]
+    if unknown:
+        print(f"mutation: no such core module: {', '.join(unknown)}", file=sys.stderr)
+        return 2
+    OUT.mkdir(parents=True, exist_ok=True)
+    for module in args.modules or list(TESTS):
+        s = run(module)
+        print(
+            f"{module:18} {s['score_pct']:5.1f} % of {s['mutants']} mutants killed"
+            f" ({s['timeout']} by timeout), {len(s['survived'])} survived,"  # type: ignore[arg-type]
+            f" {len(s['other'])} other, in {s['seconds']} s"  # type: ignore[arg-type]
+            f"  -> out/mutation/{module}.json",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
