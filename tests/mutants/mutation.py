@@ -13,6 +13,7 @@ to ``out/mutation/<module>.json`` and one line per module is printed:
 
     .venv/bin/python tests/mutants/mutation.py weco reference   # these modules
     .venv/bin/python tests/mutants/mutation.py                  # every core module
+    .venv/bin/python tests/mutants/mutation.py --table          # the scores so far
 
 docs/testing.md records the scores and explains each surviving mutant that is
 equivalent (changes nothing a caller can observe).
@@ -44,7 +45,7 @@ TESTS: dict[str, list[str]] = {
     "derivative": ["tests/test_derivative.py", "tests/test_bulk_components.py"],
     "delay": ["tests/test_delay.py", "tests/test_bulk_components.py"],
     "signals": ["tests/test_signals.py", "tests/test_estimator.py"],
-    "history": ["tests/test_estimator.py", "tests/test_fit_error.py"],
+    "history": ["tests/test_history.py", "tests/test_estimator.py", "tests/test_fit_error.py"],
     "glr": ["tests/test_glr.py"],
     "cusum": ["tests/test_cusum.py"],
     "lag": ["tests/test_lag.py"],
@@ -132,10 +133,33 @@ def run(module: str) -> dict[str, object]:
     return summary
 
 
+def table() -> str:
+    """The scores of every module run so far, as docs/testing.md's table."""
+    rows = [
+        "| module | mutants | killed | survived | score | run time |",
+        "|---|---|---|---|---|---|",
+    ]
+    for module in TESTS:
+        path = OUT / f"{module}.json"
+        if not path.exists():
+            rows.append(f"| {module} | not run yet | | | | |")
+            continue
+        s = json.loads(path.read_text(encoding="utf-8"))
+        rows.append(
+            f"| {module} | {s['mutants']} | {s['killed'] + s['timeout']} | {len(s['survived'])}"
+            f" | {s['score_pct']:.1f} % | {s['seconds']} s |"
+        )
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("modules", nargs="*", help=f"core modules (default: all): {', '.join(TESTS)}")
+    ap.add_argument("--table", action="store_true", help="print the scores so far (markdown)")
     args = ap.parse_args(argv)
+    if args.table:
+        print(table())
+        return 0
     unknown = [m for m in args.modules if m not in TESTS]
     if unknown:
         print(f"mutation: no such core module: {', '.join(unknown)}", file=sys.stderr)
