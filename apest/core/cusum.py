@@ -89,7 +89,7 @@ def arl(h: float, k: float, shift: float = 0.0, variance_factor: float = 1.0) ->
     x = 2.0 * mu * b
     if -x > 700.0:
         return math.inf
-    return (math.exp(-x) + x - 1.0) / (2.0 * mu * mu)
+    return (math.expm1(-x) + x) / (2.0 * mu * mu)  # expm1: exact as mu -> 0
 
 
 def threshold_for_arl(arl0: float, k: float, variance_factor: float = 1.0) -> float:
