@@ -165,3 +165,76 @@ def test_correlation_correction_keeps_arl0_on_overlapping_windows() -> None:
 def test_rejects_bad_parameters(kwargs: dict[str, float]) -> None:
     with pytest.raises(ValueError):
         LowerCusum(**kwargs)
+
+
+# -- the calibration functions' contracts, at their boundaries ----------------------------
+
+
+def test_arl_at_its_edges() -> None:
+    # b = h + 1.166 with tau = 1; mu = -k; at mu = 0 the ARL is b^2
+    assert arl(2.0, 0.0) == pytest.approx((2.0 + 1.166) ** 2, rel=1e-12)
+    assert arl(2.0, 1e-9) == pytest.approx((2.0 + 1.166) ** 2, rel=1e-6)  # |mu| at 1e-9
+    # a factor below 1 counts as 1; the formula, written out, for k = 0.5, h = 3
+    b, mu = 3.0 + 1.166, -0.5
+    exact = (math.exp(-2 * mu * b) + 2 * mu * b - 1) / (2 * mu * mu)
+    assert arl(3.0, 0.5, 0.0, 0.25) == arl(3.0, 0.5) == pytest.approx(exact, rel=1e-12)
+    # tau = 2: h / tau and 1.166 tau
+    b, mu = 3.0 / 2 + 1.166 * 2, -0.5 / 2
+    exact = (math.exp(-2 * mu * b) + 2 * mu * b - 1) / (2 * mu * mu)
+    assert arl(3.0, 0.5, 0.0, 4.0) == pytest.approx(exact, rel=1e-12)
+    # a shift of z (a drop) shortens it; an in-control ARL beyond exp(700) is infinite
+    assert arl(3.0, 0.5, -1.0) < arl(3.0, 0.5)
+    assert arl(700.0, 0.5) == math.inf and math.isfinite(arl(348.0, 1.0))
+    assert arl(0.0, 0.5) > 0.0 and arl(3.0, 0.5, 0.0, 1.0) == arl(3.0, 0.5)
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: arl(-0.1, 0.5), r"need h >= 0 and variance_factor > 0, got -0.1, 1.0"),
+        (lambda: arl(1.0, 0.5, 0.0, 0.0), r"got 1.0, 0.0"),
+        (lambda: arl(1.0, 0.5, 0.0, -1.0), r"got 1.0, -1.0"),
+        (lambda: threshold_for_arl(1.0, 0.5), r"arl0 must be > 1 sample, got 1.0"),
+        (lambda: threshold_for_arl(100.0, -0.1), r"k must be >= 0, got -0.1"),
+        (
+            lambda: variance_factor([1.0], 0),
+            r"need 2 <= len\(z\) and 0 <= max_lag < len\(z\), got 1, 0",
+        ),
+        (lambda: variance_factor([1.0, 2.0], 2), r"got 2, 2"),
+        (lambda: variance_factor([1.0, 2.0], -1), r"got 2, -1"),
+        (lambda: variance_factor([3.0, 3.0, 3.0], 1), r"^z has no variance$"),
+    ],
+)
+def test_the_functions_name_what_is_wrong(call: object, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        call()  # type: ignore[operator]
+
+
+def test_the_edges_that_are_allowed() -> None:
+    assert arl(0.0, 0.5) > 0.0  # h = 0
+    assert threshold_for_arl(1.5, 0.0) >= 0.0  # k = 0 with a short target
+    assert variance_factor([1.0, 2.0], 0) == 1.0  # max_lag 0: no lag
+    assert variance_factor([1.0, 2.0], 1) >= 1.0  # the largest lag allowed
+
+
+def test_threshold_for_arl_inverts_arl_to_twelve_digits() -> None:
+    for target, k, vf in ((50.0, 0.5, 1.0), (1000.0, 0.25, 1.0), (10_000.0, 0.5, 30.0)):
+        h = threshold_for_arl(target, k, vf)
+        assert arl(h, k, 0.0, vf) == pytest.approx(target, rel=1e-9), (target, k, vf)
+    # a target the threshold 0 already reaches: 0; one just above it: just above 0
+    at_zero = arl(0.0, 0.5)
+    assert threshold_for_arl(at_zero, 0.5) == 0.0
+    assert 0.0 < threshold_for_arl(at_zero * 1.01, 0.5) < 0.1
+    assert threshold_for_arl(1e6, 0.5) > 2.0  # far beyond the first bracket [0, 1]
+
+
+def test_variance_factor_by_hand() -> None:
+    """z = 1, 2, 3, 4 (mean 2.5, deviations -1.5 -0.5 0.5 1.5, c0 = 1.25): rho(1) =
+    (0.75 - 0.25 + 0.75) / (4 * 1.25) = 0.25, rho(2) = (-0.75 - 0.75) / 5 = -0.3; the
+    Bartlett factors are 1 + 2 (0.25 - 0.25 / 2) = 1.25 at L = 1 and 1 + 2 (-0.05 -
+    (0.25 - 0.6) / 3) = 1.1333 at L = 2: the largest is 1.25."""
+    z = [1.0, 2.0, 3.0, 4.0]
+    assert variance_factor(z, 1) == pytest.approx(1.25, rel=1e-12)
+    assert variance_factor(z, 2) == pytest.approx(1.25, rel=1e-12)
+    assert variance_factor([x + 100.0 for x in z], 2) == pytest.approx(1.25, rel=1e-9)
+    assert variance_factor([1.0, -1.0] * 4, 1) == 1.0  # anticorrelated: never below 1
