@@ -33,6 +33,7 @@ COMMANDS: tuple[str, ...] = (
     "apest.cli.fleet",
     "apest.cli.report",
     "apest.cli.inspect",
+    "apest.cli.dbc",
 )
 
 #: thread-pool sizes of the numerical libraries, set before numpy loads (docs/performance.md)

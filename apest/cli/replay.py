@@ -21,7 +21,10 @@ def register(sub: Any) -> None:
             "exactly as the live daemon would run, and print a per-wheel summary. "
             "Bad lines are counted and reported with their line numbers."
         ),
-        epilog="Inspect published frames: python -m cantools decode dbc/apest.dbc < FRAMES",
+        epilog=(
+            "Decode the published frames with the DBC apest dbc writes: apest dbc --out "
+            "apest.dbc; python -m cantools decode apest.dbc < FRAMES"
+        ),
     )
     p.add_argument("log", metavar="LOG", help="the log file (candump -l: '(t) can0 18FF100B#...')")
     add_config(p)
