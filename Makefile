@@ -18,7 +18,7 @@ export UV_COMPILE_BYTECODE := 1
 # the tests that build apest's wheel find uv here
 export APEST_UV := $(abspath $(UV))
 
-.PHONY: demo test check lint typecheck unit vm bench lock test-latest freeze clean
+.PHONY: demo test check lint typecheck unit vm bench lock test-latest freeze clean bundle
 
 $(UV): requirements/uv.txt
 	test -x $(TOOLS)/bin/python || $(PYTHON) -m venv $(TOOLS)
@@ -58,6 +58,12 @@ test: $(STAMP)
 freeze: $(STAMP)
 	$(UV) pip freeze --python $(BIN)/python --exclude-editable | tee $(VENV)/freeze.txt
 	@echo "pip freeze sha256: $$(sha256sum < $(VENV)/freeze.txt | cut -d' ' -f1)"
+
+# Offline install bundles for a vehicle computer, from uv.lock (docs/daemon.md, Install):
+# dist/apest-VERSION-linux-x86_64.tar.gz and -aarch64.tar.gz. Building needs the index
+# (the downloads are kept in build/bundle-cache); installing does not.
+bundle: $(STAMP)
+	$(BIN)/python scripts/bundle.py --out dist
 
 vm: $(STAMP)
 	tests/vm/install-deps.sh
