@@ -482,16 +482,16 @@ def assemble(
         gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0, compresslevel=9) as gz,
         tarfile.open(fileobj=gz, mode="w", format=tarfile.PAX_FORMAT) as tar,
     ):
-        for d in (top, f"{top}/wheels"):
-            tar.addfile(member(d, tarfile.DIRTYPE, 0o755, 0, epoch))
-        for name in sorted(files):
-            content = files[name]
+        entries: dict[str, bytes | Path | None] = {top: None, f"{top}/wheels": None}
+        entries.update({f"{top}/{name}": content for name, content in files.items()})
+        for path in sorted(entries):
+            content = entries[path]
+            if content is None:
+                tar.addfile(member(path, tarfile.DIRTYPE, 0o755, 0, epoch))
+                continue
             data = content if isinstance(content, bytes) else content.read_bytes()
-            mode = 0o755 if name == "install.sh" else 0o644
-            tar.addfile(
-                member(f"{top}/{name}", tarfile.REGTYPE, mode, len(data), epoch),
-                io.BytesIO(data),
-            )
+            mode = 0o755 if path.endswith("/install.sh") else 0o644
+            tar.addfile(member(path, tarfile.REGTYPE, mode, len(data), epoch), io.BytesIO(data))
     tmp.replace(final)
     return final
 

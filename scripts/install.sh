@@ -178,7 +178,8 @@ case " $BUNDLE_PYTHONS " in
     *" $pyver "*) ;;
     *)
         oldest=${BUNDLE_PYTHONS%% *}
-        if [ "$("$PYTHON" -c "import sys; print(sys.version_info[:2] < tuple(map(int, '$oldest'.split('.'))))")" = True ]; then
+        if [ "${pyver%%.*}" -lt "${oldest%%.*}" ] || { [ "${pyver%%.*}" -eq "${oldest%%.*}" ] \
+                && [ "${pyver#*.}" -lt "${oldest#*.}" ]; }; then
             fail "$PYTHON is Python $pyver, too old: apest needs Python $oldest or newer (this bundle has wheels for $supported); $hint"
         fi
         fail "$PYTHON is Python $pyver: this bundle has wheels for Python $supported only (build one for $pyver: make bundle, scripts/bundle.py --python $pyver); $hint"
@@ -309,13 +310,15 @@ EOF
     env_note="written"
 fi
 for f in "$CONF/apest.toml" "$CONF/apest.env"; do
-    now=$(hash_of "$ROOT$f")
     case "$f" in
         */apest.toml) note=$config_note ;;
         *) note=$env_note ;;
     esac
-    if [ "$note" != kept ] || [ "$(previous "$f")" = "$now" ]; then
-        say "$now $f" >> "$ROOT$OURS/written"
+    if [ "$note" != kept ]; then
+        say "$(hash_of "$ROOT$f") $f" >> "$ROOT$OURS/written"
+    else
+        was=$(previous "$f")  # what an earlier install wrote, changed since or not
+        if [ -n "$was" ]; then say "$was $f" >> "$ROOT$OURS/written"; fi
     fi
 done
 channel=$(sed -n 's/^APEST_CHANNEL=//p' "$ROOT$CONF/apest.env" | tail -n 1)
