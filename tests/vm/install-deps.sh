@@ -6,9 +6,12 @@
 #   busybox-static    the guest initramfs userland
 #   can-utils         candump/cansend/canplayer on host and (via the root share) guest
 #   systemd           PID 1 for the systemd scenarios (usually present already)
+#   qemu-user-static  an arm64 Python under user-mode emulation (the aarch64 bundle test)
+#   debootstrap       fetches that arm64 Debian (python3-minimal) into the VM cache
 set -euo pipefail
 
-packages=(qemu-system-x86 linux-image-amd64 busybox-static can-utils systemd)
+packages=(qemu-system-x86 linux-image-amd64 busybox-static can-utils systemd qemu-user-static
+    debootstrap)
 
 missing=()
 for p in "${packages[@]}"; do
