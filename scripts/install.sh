@@ -258,7 +258,11 @@ mkdir -p "$(dirname "$ROOT$PREFIX")"
 "$PYTHON" -m venv --without-pip "$ROOT$PREFIX"
 "$ROOT$PREFIX/bin/python" "$BUNDLE/$BUNDLE_PIP/pip" --isolated --disable-pip-version-check \
     --no-cache-dir install --no-index --find-links "$BUNDLE/wheels" --require-hashes \
-    --only-binary=:all: --no-warn-script-location --quiet -r "$BUNDLE/requirements.txt"
+    --only-binary=:all: --no-warn-script-location --no-compile --quiet -r "$BUNDLE/requirements.txt"
+# the bytecode now, once (under the unit's ProtectSystem=strict apest cannot write it),
+# and not of the packages' own test suites, which apest never imports
+"$ROOT$PREFIX/bin/python" -m compileall -q -x '/tests?/' "$ROOT$PREFIX/lib" >/dev/null \
+    || say "note: some files did not compile to bytecode; they compile when imported"
 HASH_PY=$ROOT$PREFIX/bin/python
 got=$("$ROOT$PREFIX/bin/apest" --version)
 [ "$got" = "apest $APEST_VERSION" ] || fail "the new $PREFIX/bin/apest says '$got'"

@@ -297,6 +297,11 @@ def test_install_upgrade_refuse_a_damaged_copy_uninstall(
     assert subprocess.run([apest, "--version"], capture_output=True, text=True).stdout == (
         f"apest {bundling.VERSION}\n"
     )
+    # compiled once at install (the unit cannot write bytecode), the packages' tests not
+    site = next((root / "opt/apest/lib").glob("python3.*/site-packages"))
+    assert list((site / "apest/__pycache__").glob("engine.*.pyc"))
+    assert list((site / "numpy/__pycache__").glob("__init__.*.pyc"))
+    assert not list(site.glob("numpy/**/tests/__pycache__"))
     unit = root / "etc/systemd/system/apest.service"
     assert unit.read_bytes() == (REPO / "systemd/apest.service").read_bytes()
     docs = re.findall(r"^Documentation=(.*)$", unit.read_text(), re.M)
