@@ -24,9 +24,9 @@ the report's 1e-6 and the frames' 0.001 bar, so the report and the bus are the s
 on every one of them. The test prints that difference; it asserts nothing about it,
 as the two are not meant to be equal bit for bit.
 
-Needs qemu-user-static and debootstrap (tests/vm/install-deps.sh), root (debootstrap)
-and, the first time, the Debian mirror; skipped like the VM tests (APEST_SKIP_VM), and
-failing instead under ``make test`` (APEST_REQUIRE_VM).
+Needs qemu-user-static and debootstrap (tests/vm/install-deps.sh), root or sudo without
+a password (for debootstrap) and, the first time, the Debian mirror; skipped like the VM
+tests (APEST_SKIP_VM), and failing instead under ``make test`` (APEST_REQUIRE_VM).
 """
 
 from __future__ import annotations
@@ -100,12 +100,21 @@ def emulation_ready() -> None:
     reason = None
     if missing:
         reason = f"{', '.join(missing)} not installed (run tests/vm/install-deps.sh)"
-    elif os.geteuid() != 0:
-        reason = "debootstrap needs root"
+    elif not as_root():
+        reason = "debootstrap needs root (or sudo without a password)"
     if reason:
         if required:
             pytest.fail(f"aarch64 emulation unavailable under make test: {reason}")
         pytest.skip(f"aarch64 emulation unavailable: {reason}")
+
+
+def as_root() -> list[str] | None:
+    """The prefix that runs a command as root here: none, sudo, or None if neither."""
+    if os.geteuid() == 0:
+        return []
+    if shutil.which("sudo") and subprocess.run(["sudo", "-n", "true"], check=False).returncode == 0:
+        return ["sudo", "-n"]
+    return None
 
 
 @contextlib.contextmanager
@@ -129,14 +138,19 @@ def arm64_root(emulation_ready: None) -> Path:
         tmp = cache / f"{ROOT_NAME}.tmp{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         t0 = time.monotonic()
-        cmd = ["debootstrap", "--foreign", "--arch", "arm64", "--variant=minbase"]
+        sudo = as_root() or []
+        cmd = [*sudo, "debootstrap", "--foreign", "--arch", "arm64", "--variant=minbase"]
         cmd += [f"--include={PACKAGES}", SUITE, str(tmp), MIRROR]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, check=False)
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
         debs = sorted((tmp / "var/cache/apt/archives").glob("*.deb"))
         assert any(d.name.startswith("python3.11-minimal_") for d in debs), debs
         for deb in debs:
-            subprocess.run(["dpkg", "-x", str(deb), str(tmp)], check=True, timeout=300)
+            subprocess.run([*sudo, "dpkg", "-x", str(deb), str(tmp)], check=True, timeout=300)
+        if sudo:  # the cache is the user's, as the rest of it
+            owner = f"{os.getuid()}:{os.getgid()}"
+            subprocess.run([*sudo, "chown", "-R", owner, str(tmp)], check=True, timeout=300)
+        for deb in debs:
             deb.unlink()
         (tmp / ".complete").write_text(" ".join(cmd) + "\n")
         shutil.rmtree(root, ignore_errors=True)
