@@ -224,20 +224,21 @@ if bad:
 EOF
 
 # An upgrade: stop a running apest (it saves its state on the way out), keep the old
-# install aside until the new one works
+# install aside until the new one works (a run that died midway left it in .old)
+if [ -e "$ROOT$PREFIX.old" ]; then
+    if [ -e "$ROOT$PREFIX" ]; then rm -rf "$ROOT$PREFIX.old"; else mv "$ROOT$PREFIX.old" "$ROOT$PREFIX"; fi
+fi
+if [ -e "$ROOT$PREFIX" ] && [ ! -f "$ROOT$OURS/bundle.info" ]; then
+    fail "$PREFIX exists and is not an apest install (no $OURS/bundle.info): move it away first"
+fi
 was_active=0
 if systemd_up && systemctl is-active --quiet apest.service; then
     say "stopping apest for the upgrade (it saves its learned state)"
     systemctl stop apest.service
     was_active=1
 fi
-if [ -e "$ROOT$PREFIX.old" ]; then
-    if [ -e "$ROOT$PREFIX" ]; then rm -rf "$ROOT$PREFIX.old"; else mv "$ROOT$PREFIX.old" "$ROOT$PREFIX"; fi
-fi
 old=""
 if [ -e "$ROOT$PREFIX" ]; then
-    [ -f "$ROOT$OURS/bundle.info" ] \
-        || fail "$PREFIX exists and is not an apest install (no $OURS/bundle.info): move it away first"
     mv "$ROOT$PREFIX" "$ROOT$PREFIX.old"
     old=$ROOT$PREFIX.old
 fi

@@ -407,6 +407,17 @@ def test_install_refuses_the_wrong_architecture(bundles: dict[str, Path], tmp_pa
     assert f"use apest-{bundling.VERSION}-linux-{machine}.tar.gz" in out
 
 
+def test_install_leaves_a_foreign_opt_apest_alone(bundles: dict[str, Path], tmp_path: Path) -> None:
+    bundle = unpack(bundles["x86_64"], tmp_path / "unpacked")
+    root = tmp_path / "root"
+    (root / "opt/apest").mkdir(parents=True)
+    (root / "opt/apest/notes.txt").write_text("someone else's\n")
+    out = install(root, bundle, code=1)
+    assert "/opt/apest exists and is not an apest install" in out, out
+    assert [p.name for p in (root / "opt/apest").iterdir()] == ["notes.txt"]
+    assert not (root / "etc").exists()
+
+
 def test_gzip_member_is_not_named(bundles: dict[str, Path]) -> None:
     """No file name (the temporary one) in the gzip header: FNAME flag unset."""
     head = bundles["aarch64"].read_bytes()[:10]
