@@ -172,41 +172,54 @@ done
 hint="install one (Debian 12 has 3.11: apt-get install python3) or name it: --python PATH"
 if [ -n "$others" ]; then hint="found here:$others; name one: --python PATH"; fi
 command -v "$PYTHON" >/dev/null 2>&1 || fail "no $PYTHON: apest needs Python $supported; $hint"
-pyver=$("$PYTHON" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null) \
+# one start of it for every question (each start costs seconds on a small computer)
+probe=$("$PYTHON" -c 'import os, platform, sys
+try:
+    import venv
+    has_venv = "venv"
+except ImportError:
+    has_venv = "-"
+try:
+    libc = os.confstr("CS_GNU_LIBC_VERSION") or "-"
+except (AttributeError, ValueError, OSError):
+    libc = "-"
+print("%d.%d|%s|%s|%s|%s" % (sys.version_info[0], sys.version_info[1],
+    platform.python_version(), libc, has_venv, os.path.realpath(sys.executable)))' 2>/dev/null) \
     || fail "$PYTHON does not run: apest needs Python $supported; $hint"
+IFS='|' read -r pyver pyfull libc has_venv pyexe <<EOF
+$probe
+EOF
+# older A.B C.D: whether version A.B comes before C.D
+older() {
+    [ "${1%%.*}" -lt "${2%%.*}" ] || { [ "${1%%.*}" -eq "${2%%.*}" ] && [ "${1#*.}" -lt "${2#*.}" ]; }
+}
 case " $BUNDLE_PYTHONS " in
     *" $pyver "*) ;;
     *)
         oldest=${BUNDLE_PYTHONS%% *}
-        if [ "${pyver%%.*}" -lt "${oldest%%.*}" ] || { [ "${pyver%%.*}" -eq "${oldest%%.*}" ] \
-                && [ "${pyver#*.}" -lt "${oldest#*.}" ]; }; then
+        if older "$pyver" "$oldest"; then
             fail "$PYTHON is Python $pyver, too old: apest needs Python $oldest or newer (this bundle has wheels for $supported); $hint"
         fi
         fail "$PYTHON is Python $pyver: this bundle has wheels for Python $supported only (build one for $pyver: make bundle, scripts/bundle.py --python $pyver); $hint"
         ;;
 esac
-libc=$("$PYTHON" -c 'import os
-try:
-    print(os.confstr("CS_GNU_LIBC_VERSION") or "")
-except (ValueError, OSError):
-    print("")')
 case "$libc" in
     "glibc "*) ;;
     *) fail "this system's C library is not glibc: the bundle's wheels are manylinux (glibc $BUNDLE_GLIBC or newer)" ;;
 esac
-if [ "$("$PYTHON" -c "print(tuple(map(int, '${libc#glibc }'.split('.')[:2])) < tuple(map(int, '$BUNDLE_GLIBC'.split('.'))))")" = True ]; then
+glibc=${libc#glibc }
+glibc_minor=${glibc#*.}
+if older "${glibc%%.*}.${glibc_minor%%.*}" "$BUNDLE_GLIBC"; then
     fail "this system has $libc: the bundle's wheels need glibc $BUNDLE_GLIBC or newer"
 fi
-"$PYTHON" -c 'import venv' 2>/dev/null \
+[ "$has_venv" = venv ] \
     || fail "$PYTHON has no venv module: install it (Debian: python3-venv; Yocto: python3-venv)"
-pyexe=$("$PYTHON" -c 'import os, sys; print(os.path.realpath(sys.executable))')
 case "$pyexe" in
     /root/*|/home/*)
         if [ -z "$ROOT" ]; then
             fail "$PYTHON is $pyexe: the unit's ProtectHome=yes hides /root and /home from apest; use a system Python (--python /usr/bin/python3)"
         fi ;;
 esac
-pyfull=$("$PYTHON" -c 'import platform; print(platform.python_version())')
 
 # every file of the bundle as it was built (a copy on a USB stick can be damaged)
 "$PYTHON" - "$BUNDLE" <<'EOF' || fail "the bundle is damaged (SHA256SUMS): copy it again"

@@ -379,18 +379,23 @@ def test_install_upgrade_refuse_a_damaged_copy_uninstall(
 
 
 @pytest.mark.parametrize(
-    ("version", "says"),
+    ("probe", "says"),
     [
         ("3.10", "is Python 3.10, too old: apest needs Python 3.11 or newer"),
+        ("2.7", "is Python 2.7, too old: apest needs Python 3.11 or newer"),
         ("3.14", "this bundle has wheels for Python 3.11, 3.12, 3.13 only"),
+        ("3.12|3.12.1|-|venv|/usr/bin/python3", "C library is not glibc"),
+        ("3.12|3.12.1|glibc 2.17|venv|/usr/bin/python3", "has glibc 2.17: the bundle's"),
+        ("3.11|3.11.2|glibc 2.36|-|/usr/bin/python3", "has no venv module"),
     ],
 )
-def test_install_refuses_a_python_outside_the_bundle(
-    bundles: dict[str, Path], tmp_path: Path, version: str, says: str
+def test_install_refuses_a_python_it_cannot_run_on(
+    bundles: dict[str, Path], tmp_path: Path, probe: str, says: str
 ) -> None:
+    """A stand-in python3 answers install.sh's one question (version, C library, venv)."""
     bundle = unpack(bundles["x86_64"], tmp_path / "unpacked")
     fake = tmp_path / "python3"
-    fake.write_text(f"#!/bin/sh\necho {version}\n")
+    fake.write_text(f"#!/bin/sh\necho '{probe}'\n")
     fake.chmod(0o755)
     out = install(tmp_path / "root", bundle, code=1, python=str(fake))
     assert says in out, out
