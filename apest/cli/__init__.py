@@ -40,6 +40,7 @@ COMMANDS: tuple[str, ...] = (
     "apest.cli.report",
     "apest.cli.inspect",
     "apest.cli.watch",
+    "apest.cli.dbc",
 )
 
 #: thread-pool sizes of the numerical libraries, set before numpy loads (docs/performance.md)
