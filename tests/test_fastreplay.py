@@ -13,6 +13,7 @@ import contextlib
 import gc
 import gzip
 import importlib
+import itertools
 import json
 import math
 import os

@@ -65,15 +65,14 @@ def run(args: argparse.Namespace) -> int:
         except BrokenPipeError:  # `apest dbc | head`: the reader had enough
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    out = Path(args.out)
-    check_out(out, inputs(config, args.config))
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
+    from apest.io.atomic import AtomicOutput, Output, check_outputs
+
+    check_outputs(
+        [Output("--out", args.out, (".dbc",), "apest writes a DBC here", stdout=True)],
+        [("an input", p) for p in inputs(config, args.config)],
+    )
+    with AtomicOutput(args.out) as fh:
+        fh.write(text)
     return 0
 
 
@@ -137,16 +136,3 @@ def inputs(config: Any, config_path: str | None) -> list[Path]:
     if config_path is not None:
         found.append(Path(config_path))
     return found
-
-
-def check_out(out: Path, inputs: list[Path]) -> None:
-    """Refuse an ``--out`` that cannot be written or would replace an input."""
-    folder = out.parent
-    if not folder.is_dir():
-        raise UsageError(f"--out {out}: the folder {folder} does not exist")
-    if out.is_dir():
-        raise UsageError(f"--out {out}: is a folder; name a file")
-    if out.exists():
-        for p in inputs:
-            if p.exists() and os.path.samefile(out, p):
-                raise UsageError(f"--out {out}: is an input ({p}); choose another file")
