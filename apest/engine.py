@@ -157,11 +157,16 @@ class Engine:
     ) -> list[Tick] | None:
         """One received frame (an 11-bit id if not ``extended``; CAN FD if ``fd``) stamped
         ``t``: the core ticks it is the first frame after, then its signals into the
-        store. Returns those ticks (None: none). A frame of no input message is counted
-        and changes nothing else: the rule ignores it too."""
+        store. Returns those ticks (None: none). A frame of no input message, or one the
+        decoder refuses whole (too short, CAN FD against its message), is counted and
+        changes nothing else: the rule ignores it too, so a damaged frame's stamp moves
+        no tick."""
         dec = self.lookup(can_id, extended)
         if dec is None:
             self.decoder.counters.unknown_id += 1
+            return None
+        if fd is not dec.fd or len(data) < dec.length:  # counted by the decoder, not decoded
+            self.decoder.decode_message(dec, data, t, self._store.values, self._store.times, fd)
             return None
         rule = self.rule
         due = rule.before(t)

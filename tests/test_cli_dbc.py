@@ -147,17 +147,19 @@ def test_out_refused_with_one_line(
         "config": config,
         "packaged": BUILTIN_DBC,
         "missing_folder": tmp_path / "nowhere" / "apest.dbc",
-        "folder": tmp_path,
+        "folder": tmp_path / "a.dbc",
     }[what]
+    if what == "folder":
+        out.mkdir()
     packaged = BUILTIN_DBC.read_bytes()
     assert main(["dbc", "--config", str(config), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and err.startswith("apest dbc: --out "), err
     expect = {
-        "config": "is an input",
-        "packaged": "is an input",
-        "missing_folder": "does not exist",
-        "folder": "is a folder",
+        "config": "the name must end in .dbc",
+        "packaged": "writing it would destroy it",
+        "missing_folder": "no such directory",
+        "folder": "is a directory",
     }[what]
     assert expect in err
     assert config.read_bytes() == before and BUILTIN_DBC.read_bytes() == packaged

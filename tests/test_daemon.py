@@ -125,6 +125,27 @@ def test_every_estimate_frame_sent_is_the_replays(drive: dict[str, Any]) -> None
         assert r["sent"] > 100 and r["matched"] == r["sent"] and r["differing"] == 0, (w, r)
 
 
+def test_verify_names_a_frame_the_replay_does_not_give(
+    drive: dict[str, Any], tmp_path: Path
+) -> None:
+    """One estimate frame of the recording altered by a byte: --verify reports exactly
+    that frame, with what the daemon sent and what the replay gives."""
+    lines = drive["recording"].read_text().splitlines(keepends=True)
+    fl = [i for i, line in enumerate(lines) if " 18FF2080#" in line]
+    i = fl[len(fl) // 2]
+    head, data = lines[i].rstrip("\n").split("#")
+    b = bytearray(bytes.fromhex(data))
+    b[0] ^= 0x10  # the estimate's low byte: 0.016 bar off
+    lines[i] = f"{head}#{b.hex().upper()}\n"
+    tampered = tmp_path / "tampered.log"
+    tampered.write_text("".join(lines))
+    v = verify_log(tampered, load_config())
+    assert v.wheels["FL"]["differing"] == 1 and not v.ok, v.wheels["FL"]
+    assert [d.wheel for d in v.differences] == ["FL"], v.differences
+    for w in ("FR", "RL", "RR"):
+        assert v.wheels[w]["differing"] == 0, (w, v.wheels[w])
+
+
 def test_final_estimates_equal_replay(drive: dict[str, Any]) -> None:
     """Live estimates = ``replay_log`` of the same drive, as recorded on the bus: exactly."""
     initial = load_config().estimator.filter.initial_bar

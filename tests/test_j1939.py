@@ -268,10 +268,10 @@ def _replay(log: Path, report: Path, config: Path | None = None) -> dict[str, An
     return json.loads(report.read_text())
 
 
-def _outcome(report: dict[str, Any]) -> dict[str, Any]:
+def _outcome(report: dict[str, Any], digits: int = 6) -> dict[str, Any]:
     return {
         w: (
-            r["estimate_bar"],
+            round(r["estimate_bar"], digits),
             r["state"],
             [round(o["pressure_bar"], 6) for o in r["observations"]],
             [e["reason"] for e in r["rejected_events"]],
@@ -303,7 +303,10 @@ def test_j1939_drive_gives_the_same_report_as_the_apest_layout(drive: dict[str, 
     assert ours["never_seen_messages"] == []
     assert ours["decode"]["unknown_id"] > 0  # the unrelated traffic was there and ignored
     assert ours["decode"]["out_of_range"] == 0 and ours["decode"]["short_dlc"] == 0
-    assert _outcome(ours) == _outcome(ref)
+    # the slope travels at SSI's resolution (0.0035 %, not 0.01 %) and the driver's
+    # messages at 10 Hz, so the fits' inputs are not bit for bit the same: the estimates
+    # differ below 0.001 bar (measured: 2e-5 on RR), what the bus carries is the same
+    assert _outcome(ours, 3) == _outcome(ref, 3)
     reasons = {r for w in _outcome(ours).values() for r in w[3]}
     assert "retarder_active" in reasons
 

@@ -6,11 +6,6 @@ how much every counter moved (frames by kind, decoding, bus faults, sent and
 dropped frames, frames held back), plus the totals. docs/operations.md explains
 each field.
 
->>> from apest.daemon.bus import BusLink
-from apest.daemon.clock import Durations
-from apest.daemon.guard import OutputGuard
-from apest.daemon.inbox import Inbox
-from apest.engine import Engine
 >>> class Log:
 ...     def info(self, event, **kw): print(event, kw["ticks"], kw["sent"], kw["tick_ms_p99"])
 >>> d = Durations()

@@ -396,8 +396,9 @@ def replay_with(
             if len(chunk):
                 lo, hi = min(lo, float(chunk.t.min())), max(hi, float(chunk.t.max()))
             kinds = filler.classify(chunk)
-            # the tick rule over the input frames (the others do not move it)
-            inputs = np.flatnonzero(kinds[0] >= 0)
+            # the tick rule over the input frames the decoder takes (the others, and the
+            # frames it refuses whole, do not move it)
+            inputs = np.flatnonzero((kinds[0] >= 0) & ~kinds[1])
             ticks, at = rule.block(chunk.t[inputs], kinds[2][inputs])
             bounds = inputs[at]
             per_tick = out is not None or not bulk  # the status frame reads the counters
