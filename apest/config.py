@@ -22,6 +22,7 @@ import dataclasses
 import math
 import tomllib
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -32,9 +33,11 @@ from apest.core.params import (
     EventParams,
     FilterParams,
     OnsetParams,
+    ParamError,
     ReferenceParams,
     WecoParams,
     WheelSpec,
+    require,
 )
 from apest.core.signals import VEHICLE_INPUTS
 
@@ -101,6 +104,33 @@ class CanConfig:
     output_source_address: int = 0x80
     channel: str = "can0"  # interface name written into output logs
 
+    def validate(self) -> None:
+        """The own keys; ``lock_offset_s`` is bounded by the estimator's tick period, so
+        :func:`_check_across_sections` checks it."""
+        ok = all(name.strip() for name in self.dbc)
+        require(ok, "dbc", self.dbc, "each entry must name a file")
+        require(
+            -1 <= self.source_address <= 253,
+            "source_address",
+            self.source_address,
+            "must be -1 (any) or 0..253",
+        )
+        require(
+            0.005 <= self.resample_delay_s <= 0.5,
+            "resample_delay_s",
+            self.resample_delay_s,
+            "must be between 0.005 and 0.5 s (a little over the slowest wheel speed's period)",
+        )
+        require(
+            0 <= self.output_priority <= 7, "output_priority", self.output_priority, "must be 0..7"
+        )
+        require(
+            0 <= self.output_source_address <= 253,
+            "output_source_address",
+            self.output_source_address,
+            "must be 0..253",
+        )
+
 
 @dataclass(frozen=True, slots=True)
 class WheelConfig:
@@ -112,17 +142,43 @@ class WheelConfig:
     speed_unit: str = ""  # "" = the DBC's unit
     pressure_unit: str = ""
 
+    def validate(self) -> None:
+        for key, ref in (("speed", self.speed), ("pressure", self.pressure)):
+            require(ref.count(".") == 1, key, ref, 'must be "Message.Signal"')
+        require(self.axle >= 1, "axle", self.axle, "must be >= 1 (axles numbered from the front)")
+        units: tuple[tuple[Literal["speed", "pressure"], str, dict[str, float]], ...] = (
+            ("speed", self.speed_unit, SPEED_UNITS),
+            ("pressure", self.pressure_unit, PRESSURE_UNITS),
+        )
+        for kind, unit, table in units:
+            require(
+                not unit or unit_factor(kind, unit) is not None,
+                f"{kind}_unit",
+                unit,
+                f"unknown {kind} unit (known: {', '.join(table)})",
+            )
+
 
 @dataclass(frozen=True, slots=True)
 class OutputConfig:
     estimate_rate_hz: float = 10.0
     status_rate_hz: float = 1.0
 
+    def validate(self) -> None:
+        for key, rate in (
+            ("estimate_rate_hz", self.estimate_rate_hz),
+            ("status_rate_hz", self.status_rate_hz),
+        ):
+            require(0 < rate <= 100, key, rate, "must be in (0, 100]")
+
 
 @dataclass(frozen=True, slots=True)
 class DaemonConfig:
     state_dir: str = ""  # "" = $STATE_DIRECTORY, else /var/lib/apest
     save_interval_s: float = 60.0
+
+    def validate(self) -> None:
+        require(self.save_interval_s > 0, "save_interval_s", self.save_interval_s, "must be > 0")
 
 
 DEFAULT_INPUTS: dict[str, str] = {
@@ -137,6 +193,14 @@ DEFAULT_INPUTS: dict[str, str] = {
     "wheel_torque": "EBS_Vehicle.WheelTorque",
     "torque_loss": "EBS_Vehicle.TorqueLoss",
 }
+
+
+def _validate_inputs(inputs: dict[str, str]) -> None:
+    """The ``[inputs]`` table: known vehicle inputs, each naming a signal or none."""
+    known = ", ".join(VEHICLE_INPUTS)
+    for name, ref in inputs.items():
+        require(name in VEHICLE_INPUTS, name, ref, f"unknown input (known: {known})")
+        require(ref == "" or ref.count(".") == 1, name, ref, 'must be "Message.Signal" or ""')
 
 
 def _default_wheels() -> dict[str, WheelConfig]:
@@ -312,287 +376,47 @@ def _check(ok: bool, key: str, value: Any, why: str) -> None:
         raise ConfigError(f"{key} = {_fmt(value)}: {why}")
 
 
-def _validate(cfg: Config) -> None:
-    e = cfg.estimator
-    _check(0.001 <= e.dt <= 0.1, "estimator.dt", e.dt, "must be between 0.001 and 0.1 s")
-    _check(e.stale_after_s >= e.dt, "estimator.stale_after_s", e.stale_after_s, "must be >= dt")
-    d = e.derivative
-    _check(1 <= d.h <= 1000, "estimator.derivative.h", d.h, "must be between 1 and 1000")
-    _check(d.jerk_psd > 0, "estimator.derivative.jerk_psd", d.jerk_psd, "must be > 0")
-    _check(
-        d.speed_noise_kmh >= 0,
-        "estimator.derivative.speed_noise_kmh",
-        d.speed_noise_kmh,
-        "must be >= 0",
-    )
-    _check(
-        d.observer_memory_s > 0,
-        "estimator.derivative.observer_memory_s",
-        d.observer_memory_s,
-        "must be > 0",
-    )
-    det = e.detector
-    _check(det.cusum_k >= 0, "estimator.detector.cusum_k", det.cusum_k, "must be >= 0")
-    _check(
-        det.cusum_arl0 > 1, "estimator.detector.cusum_arl0", det.cusum_arl0, "must be > 1 sample"
-    )
-    _check(
-        det.cusum_variance_factor > 0,
-        "estimator.detector.cusum_variance_factor",
-        det.cusum_variance_factor,
-        "must be > 0",
-    )
-    on = e.onset
-    _check(on.pre_s > 0, "estimator.onset.pre_s", on.pre_s, "must be > 0")
-    _check(
-        0.2 <= on.p_hi_bar <= 10,
-        "estimator.onset.p_hi_bar",
-        on.p_hi_bar,
-        "must be between 0.2 and 10 bar",
-    )
-    _check(
-        1 <= on.downsample <= 50,
-        "estimator.onset.downsample",
-        on.downsample,
-        "must be between 1 and 50",
-    )
-    _check(
-        0 < on.fine_step_bar <= on.coarse_step_bar,
-        "estimator.onset.fine_step_bar",
-        on.fine_step_bar,
-        f"must be > 0 and <= coarse_step_bar ({on.coarse_step_bar})",
-    )
-    _check(on.sweeps >= 1, "estimator.onset.sweeps", on.sweeps, "must be >= 1")
-    _check(on.min_above_s >= 0, "estimator.onset.min_above_s", on.min_above_s, "must be >= 0")
-    _check(on.min_evidence >= 0, "estimator.onset.min_evidence", on.min_evidence, "must be >= 0")
-    _check(
-        on.variance_inflation > 0,
-        "estimator.onset.variance_inflation",
-        on.variance_inflation,
-        "must be > 0",
-    )
-    _check(on.body_weight >= 0, "estimator.onset.body_weight", on.body_weight, "must be >= 0")
-    _check(
-        0 <= on.cg_height_over_wheelbase < 1,
-        "estimator.onset.cg_height_over_wheelbase",
-        on.cg_height_over_wheelbase,
-        "must be >= 0 and < 1",
-    )
-    _check(
-        0.1 <= on.front_axle_share <= 0.9,
-        "estimator.onset.front_axle_share",
-        on.front_axle_share,
-        "must be between 0.1 and 0.9",
-    )
-    _check(
-        0 <= on.lag_probe_s <= 0.1,
-        "estimator.onset.lag_probe_s",
-        on.lag_probe_s,
-        "must be between 0 (lags not learned) and 0.1 s",
-    )
-    _check(
-        0 < on.lag_max_s <= 0.5, "estimator.onset.lag_max_s", on.lag_max_s, "must be in (0, 0.5] s"
-    )
-    _check(on.lag_prior_s > 0, "estimator.onset.lag_prior_s", on.lag_prior_s, "must be > 0")
-    _check(0 < on.lag_memory <= 1, "estimator.onset.lag_memory", on.lag_memory, "must be in (0, 1]")
-    _check(
-        0 <= on.lag_dead_zone_s < on.lag_max_s,
-        "estimator.onset.lag_dead_zone_s",
-        on.lag_dead_zone_s,
-        f"must be >= 0 and < lag_max_s ({on.lag_max_s})",
-    )
-    _check(
-        0 <= on.min_window_s <= 10,
-        "estimator.onset.min_window_s",
-        on.min_window_s,
-        "must be between 0 (the window ends at p_hi_bar) and 10 s",
-    )
-    _check(
-        on.buffer_s > on.pre_s,
-        "estimator.onset.buffer_s",
-        on.buffer_s,
-        f"must be longer than pre_s ({on.pre_s})",
-    )
-    r = e.reference
-    _check(r.window >= 2, "estimator.reference.window", r.window, "must be >= 2")
-    _check(
-        1 <= r.min_samples <= r.window,
-        "estimator.reference.min_samples",
-        r.min_samples,
-        f"must be between 1 and the window ({r.window})",
-    )
-    _check(r.min_std > 0, "estimator.reference.min_std", r.min_std, "must be > 0")
-    for rule in e.weco.rules:
-        _check(
-            rule in (1, 2, 3, 4),
-            "estimator.weco.rules",
-            list(e.weco.rules),
-            "each rule must be 1, 2, 3 or 4",
-        )
-    _check(bool(e.weco.rules), "estimator.weco.rules", [], "must name at least one rule")
-    ev = e.event
-    _check(
-        ev.pressure_threshold_bar >= 0,
-        "estimator.event.pressure_threshold_bar",
-        ev.pressure_threshold_bar,
-        "must be >= 0",
-    )
-    _check(
-        0 <= ev.speed_min_kmh < ev.speed_max_kmh,
-        "estimator.event.speed_min_kmh",
-        ev.speed_min_kmh,
-        f"must be >= 0 and below speed_max_kmh ({ev.speed_max_kmh})",
-    )
-    _check(
-        ev.turning_max_ratio > 0,
-        "estimator.event.turning_max_ratio",
-        ev.turning_max_ratio,
-        "must be > 0",
-    )
-    _check(
-        ev.accelerator_max_pct >= 0,
-        "estimator.event.accelerator_max_pct",
-        ev.accelerator_max_pct,
-        "must be >= 0 (a negative limit would reject every event)",
-    )
+def _section(where: str, validate: Callable[[], None]) -> None:
+    """Run a section's own checks, a bad value reported under its TOML key ``where.field``."""
+    try:
+        validate()
+    except ParamError as exc:
+        raise ConfigError(f"{where}.{exc.field} = {_fmt(exc.value)}: {exc.why}") from None
+
+
+def _lock_offset_ok(seconds: float, dt: float) -> bool:
+    """The tick rule's lock offset: a tick runs before the next wheel-speed frame is due."""
+    return math.isfinite(seconds) and 0.0 <= seconds < 0.5 * dt
+
+
+def _check_across_sections(cfg: Config) -> None:
+    """The checks of a key against another section's (no one class holds both)."""
+    ev, can = cfg.estimator.event, cfg.can
     _check(
         not ev.require_clutch_open or bool(cfg.inputs.get("clutch_open")),
         "estimator.event.require_clutch_open",
         ev.require_clutch_open,
         "needs inputs.clutch_open to name a signal",
     )
-    f = e.filter
-    _check(0 < f.kd <= 1, "estimator.filter.kd", f.kd, "must be in (0, 1]")
     _check(
-        0 <= f.initial_bar <= 10,
-        "estimator.filter.initial_bar",
-        f.initial_bar,
-        "must be between 0 and 10 bar",
-    )
-    _check(
-        f.initial_spread_bar > 0,
-        "estimator.filter.initial_spread_bar",
-        f.initial_spread_bar,
-        "must be > 0",
-    )
-    _check(
-        f.min_valid_observations >= 1,
-        "estimator.filter.min_valid_observations",
-        f.min_valid_observations,
-        "must be >= 1",
-    )
-    _check(
-        0 <= f.plausible_min_bar < f.plausible_max_bar,
-        "estimator.filter.plausible_min_bar",
-        f.plausible_min_bar,
-        f"must be >= 0 and below plausible_max_bar ({f.plausible_max_bar})",
-    )
-    _check(f.fault_after >= 1, "estimator.filter.fault_after", f.fault_after, "must be >= 1")
-    _check(
-        f.process_noise_bar >= 0,
-        "estimator.filter.process_noise_bar",
-        f.process_noise_bar,
-        "must be >= 0",
-    )
-    _check(f.gate_sigma > 0, "estimator.filter.gate_sigma", f.gate_sigma, "must be > 0")
-    for key, value in (
-        ("change_threshold", f.change_threshold),
-        ("steady_threshold", f.steady_threshold),
-    ):
-        _check(
-            0 < value <= 100,
-            f"estimator.filter.{key}",
-            value,
-            "must be in (0, 100] nats of evidence",
-        )
-    _check(
-        f.min_observation_std_bar > 0,
-        "estimator.filter.min_observation_std_bar",
-        f.min_observation_std_bar,
-        "must be > 0",
-    )
-    c = cfg.can
-    for name in c.dbc:
-        _check(bool(name.strip()), "can.dbc", list(c.dbc), "each entry must name a file")
-    _check(
-        -1 <= c.source_address <= 253,
-        "can.source_address",
-        c.source_address,
-        "must be -1 (any) or 0..253",
-    )
-    _check(
-        0.005 <= c.resample_delay_s <= 0.5,
-        "can.resample_delay_s",
-        c.resample_delay_s,
-        "must be between 0.005 and 0.5 s (a little over the slowest wheel speed's period)",
-    )
-    _check(
-        math.isfinite(c.lock_offset_s) and 0.0 <= c.lock_offset_s < 0.5 * cfg.estimator.dt,
+        _lock_offset_ok(can.lock_offset_s, cfg.estimator.dt),
         "can.lock_offset_s",
-        c.lock_offset_s,
+        can.lock_offset_s,
         f"must be >= 0 and less than half the tick period ({0.5 * cfg.estimator.dt:g} s)",
     )
-    _check(0 <= c.output_priority <= 7, "can.output_priority", c.output_priority, "must be 0..7")
-    _check(
-        0 <= c.output_source_address <= 253,
-        "can.output_source_address",
-        c.output_source_address,
-        "must be 0..253",
-    )
-    o = cfg.output
-    _check(
-        0 < o.estimate_rate_hz <= 100,
-        "output.estimate_rate_hz",
-        o.estimate_rate_hz,
-        "must be in (0, 100]",
-    )
-    _check(
-        0 < o.status_rate_hz <= 100,
-        "output.status_rate_hz",
-        o.status_rate_hz,
-        "must be in (0, 100]",
-    )
-    _check(
-        cfg.daemon.save_interval_s > 0,
-        "daemon.save_interval_s",
-        cfg.daemon.save_interval_s,
-        "must be > 0",
-    )
-    for name, ref in cfg.inputs.items():
-        _check(
-            name in VEHICLE_INPUTS,
-            f"inputs.{name}",
-            ref,
-            f"unknown input (known: {', '.join(VEHICLE_INPUTS)})",
-        )
-        _check(
-            ref == "" or ref.count(".") == 1,
-            f"inputs.{name}",
-            ref,
-            'must be "Message.Signal" or ""',
-        )
+
+
+def _validate(cfg: Config) -> None:
+    """Each section checks its own keys (its class's ``validate``), then the pairs across."""
+    _section("estimator", cfg.estimator.validate)
+    _section("can", cfg.can.validate)
+    _section("output", cfg.output.validate)
+    _section("daemon", cfg.daemon.validate)
+    _section("inputs", lambda: _validate_inputs(cfg.inputs))
     _check(bool(cfg.wheels), "wheels", {}, "at least one wheel is needed")
     for w, wc in cfg.wheels.items():
-        for key in ("speed", "pressure"):
-            ref = getattr(wc, key)
-            _check(ref.count(".") == 1, f"wheels.{w}.{key}", ref, 'must be "Message.Signal"')
-        _check(
-            wc.axle >= 1,
-            f"wheels.{w}.axle",
-            wc.axle,
-            "must be >= 1 (axles numbered from the front)",
-        )
-        units: tuple[tuple[Literal["speed", "pressure"], str, dict[str, float]], ...] = (
-            ("speed", wc.speed_unit, SPEED_UNITS),
-            ("pressure", wc.pressure_unit, PRESSURE_UNITS),
-        )
-        for kind, unit, table in units:
-            _check(
-                not unit or unit_factor(kind, unit) is not None,
-                f"wheels.{w}.{kind}_unit",
-                unit,
-                f"unknown {kind} unit (known: {', '.join(table)})",
-            )
+        _section(f"wheels.{w}", wc.validate)
+    _check_across_sections(cfg)
 
 
 def _check_profile(value: Any, key: str | None) -> str:
@@ -709,7 +533,7 @@ def with_lock_offset(cfg: Config, seconds: float | None) -> Config:
     if seconds is None:
         return cfg
     half = 0.5 * cfg.estimator.dt
-    if not (math.isfinite(seconds) and 0.0 <= seconds < half):
+    if not _lock_offset_ok(seconds, cfg.estimator.dt):
         ms = f"{seconds * 1e3:g}"
         raise ConfigError(
             f"--lock-offset-ms {ms}: must be >= 0 and less than half the tick period "
