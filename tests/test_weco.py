@@ -265,6 +265,8 @@ def test_scan_counts_every_point_before_the_block(rule: int) -> None:
         ([-0.5], [0.5] * 8),  # the other side: the run starts anew
         ([0.5] * 3, [0.3, 0.2, 0.1, 0.4, 0.2, 0.1, 0.0]),  # the block ends on the mean
         ([], [0.5, -0.5] * 4 + [0.0]),
+        ([0.5] * 3, [0.5] * 5 + [-0.5, 0.5]),  # the point before the block's last breaks it
+        ([-0.5] * 3, [-0.5] * 5 + [0.0, -0.5]),
     ],
 )
 def test_scan_carries_the_run_across_the_block(before: list[float], block: list[float]) -> None:
