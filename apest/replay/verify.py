@@ -9,10 +9,13 @@ version (openpilot's process replay does the same for its daemons).
 
 The bus carries no tick number, so each frame the daemon sent is matched, in
 order, to the earliest frame of the replay for the same wheel that is identical
-to it, published no later than the daemon sent it, no earlier than the one
-matched before, and at most ``lag_s`` before it (a daemon that fell behind, an
-emulated one above all, sends its frames late; it catches up and then sends only
-its newest frames, so it may skip some). While the
+to it, published no later than the daemon sent it and no earlier than the one
+matched before (``lag_s`` can bound how long before). A daemon that fell behind
+sends its frames late, by as much as its socket held (in the emulated guest on a
+loaded host: 100 s); it sends only its newest frames, so it may skip some. How
+far behind it ran is reported per wheel (``behind_s``: at least; the most, over
+its frames, of how long before the daemon sent a frame the replay had already
+published a different one after the frame it matches). While the
 core idles (no wheel-speed frames) the daemon repeats its last frames; those are
 matched to the replay's last, and those before the first tick to what the engine
 held at the start. A frame that matches nothing is a difference: its
@@ -20,10 +23,10 @@ time, its wheel, and what the daemon and the replay published then. The status
 frame is not compared: its tick overruns and bus errors are the live daemon's.
 
 >>> m = Matcher([(-math.inf, b"0"), (1.0, b"a"), (2.0, b"b"), (3.0, b"b")], lag_s=2.0)
->>> m.match(0.5, b"0"), m.match(1.004, b"a"), m.match(3.1, b"b"), m.match(3.2, b"c")
+>>> m.match(0.5, b"0"), m.match(2.5, b"a"), m.match(3.1, b"b"), m.match(3.2, b"c")
 (-inf, 1.0, 2.0, None)
->>> m.matched, m.differing
-(3, 1)
+>>> m.matched, m.differing, m.behind_s  # it sent "a" at 2.5, the replay had "b" from 2.0
+(3, 1, 0.5)
 """
 
 from __future__ import annotations
@@ -40,11 +43,12 @@ from apest.engine import Engine
 from apest.io.bulkcandump import iter_chunks
 from apest.io.codec import load_dbc
 from apest.replay.bulk import chunks_of, replay_with
+from apest.text import table
 
-#: how far (s) a frame the daemon sent may come after the replay's frame it matches:
-#: about what its socket's buffer holds (apest.daemon.bus.RCVBUF, 12 s of the contract's
-#: inputs); a daemon further behind has lost frames anyway
-LAG_S = 15.0
+#: how far (s) a frame the daemon sent may come after the replay's frame it matches: no
+#: bound by default. Order and identity are the check; a daemon that lost frames
+#: (counted: kernel_dropped) computes other frames, however far behind it is
+LAG_S = math.inf
 
 
 @dataclass
@@ -68,6 +72,12 @@ class Matcher:
         self.next = 0  # the earliest replay frame the next match may take
         self.matched = 0
         self.differing = 0
+        self.behind_s = 0.0  # how far behind the daemon ran, at least (module doc)
+        # per replay frame, the next one that differs from it (len: none)
+        self.change = [len(self.data)] * len(self.data)
+        for j in range(len(self.data) - 2, -1, -1):
+            differs = self.data[j + 1] != self.data[j]
+            self.change[j] = j + 1 if differs else self.change[j + 1]
 
     def expected(self, t: float) -> int | None:
         """The replay's latest frame at or before ``t``."""
@@ -84,6 +94,9 @@ class Matcher:
             if self.data[j] == data:
                 self.next = j
                 self.matched += 1
+                k = self.change[j]
+                if k < len(self.times) and self.times[k] < t:  # the replay had moved on
+                    self.behind_s = max(self.behind_s, t - self.times[k])
                 return self.times[j]
         self.differing += 1
         return None
@@ -180,17 +193,16 @@ def verify_log(
             "sent": len(sent[can_id]),
             "matched": m.matched,
             "differing": m.differing,
+            "behind_s": round(m.behind_s, 3),
         }
     return result
 
 
 def verify_table(result: VerifyResult) -> str:
     """The per-wheel counts as a text table."""
-    head = ("wheel", "sent", "matched", "differing")
+    head = ("wheel", "sent", "matched", "differing", "behind_s")
+    keys = ("sent", "matched", "differing")
     rows = [
-        (w, str(r["sent"]), str(r["matched"]), str(r["differing"]))
-        for w, r in result.wheels.items()
+        (w, *(str(r[k]) for k in keys), f"{r['behind_s']:.3f}") for w, r in result.wheels.items()
     ]
-    widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
-    return "\n".join("  ".join(c.ljust(n) for c, n in zip(r, widths, strict=True)).rstrip()
-                     for r in (head, *rows))  # fmt: skip
+    return table([head, *rows], right={1, 2, 3, 4})

@@ -288,11 +288,16 @@ echo "$rc" > {out}/daemon-rc.txt
     assert verify.returncode == 0, verify.stderr[-3000:]
     rows = {
         m.group(1): (int(m.group(2)), int(m.group(3)), int(m.group(4)))
-        for m in re.finditer(r"^(FL|FR|RL|RR)\s+(\d+)\s+(\d+)\s+(\d+)$", verify.stdout, re.M)
+        for m in re.finditer(
+            r"^(FL|FR|RL|RR)\s+(\d+)\s+(\d+)\s+(\d+)\s+[\d.]+$", verify.stdout, re.M
+        )
     }
     assert set(rows) == set(WHEELS), verify.stdout
+    # how many frames went out depends on how far behind the emulated daemon ran (it
+    # sends its newest ones only): 1 063 a wheel on a quiet host, 139 on a loaded one,
+    # 94 s behind; every one of them must be the replay's
     for w, (sent, matched, differing) in rows.items():
-        assert sent > 5 * VERIFY_DRIVE_S and matched == sent and differing == 0, (w, rows[w])
+        assert sent > VERIFY_DRIVE_S / 2 and matched == sent and differing == 0, (w, rows[w])
     # and the daemon learned something on the way: the recording's replay report
     report = tmp_path / "recording.json"
     rep = apest("replay", str(dump), "--config", str(config), "--json", str(report), "-q")
