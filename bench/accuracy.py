@@ -35,7 +35,6 @@ import tempfile
 import time
 import traceback
 from collections import Counter, defaultdict
-from multiprocessing import Pool
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -44,6 +43,9 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))  # _foreign, in the worker processes too
 
+import _runs  # noqa: E402
+
+from apest.io.atomic import AtomicOutput  # noqa: E402
 from apest.sim.score import (  # noqa: E402
     FINE_TOLERANCE_BAR,
     TOLERANCE_BAR,
@@ -688,48 +690,24 @@ def check_out(path: Path, section: str) -> str | None:
     return None
 
 
-def write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path`` and rename it over ``path``."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def run_all(tasks: list[Task], jobs: int, stream: TextIO) -> list[dict[str, Any]]:
-    """Every task in ``jobs`` worker processes, in the tasks' order; a bar on a terminal,
-    else one line per finished run on ``stream``."""
-    order = {(t[0], t[1]): i for i, t in enumerate(tasks)}
-    done: list[dict[str, Any]] = []
-    bar: Any = None
-    if stream.isatty():
-        from tqdm import tqdm
+    """Every task in ``jobs`` worker processes, in the tasks' order (progress as
+    :func:`_runs.run_all` shows it)."""
 
-        bar = tqdm(total=len(tasks), desc="accuracy", unit="run", file=stream, leave=False)
-    t0 = time.perf_counter()
-    with Pool(processes=max(1, jobs)) as pool:
-        for r in pool.imap_unordered(run_one, tasks):
-            done.append(r)
-            note = f"{r['scenario']} seed {r['seed']}"
-            if r["raised"]:
-                note += f" ({len(r['raised'])} replays raised)"
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix_str(note, refresh=False)
-            else:
-                print(
-                    f"[{len(done)}/{len(tasks)}] {note}: "
-                    f"{sum(r['replay_s'].values()) + r['sim_s']:.1f} s, "
-                    f"{time.perf_counter() - t0:.0f} s in",
-                    file=stream,
-                    flush=True,
-                )
-    if bar is not None:
-        bar.close()
+    def note(r: dict[str, Any]) -> str:
+        raised = f" ({len(r['raised'])} replays raised)" if r["raised"] else ""
+        return f"{r['scenario']} seed {r['seed']}{raised}"
+
+    order = {(t[0], t[1]): i for i, t in enumerate(tasks)}
+    done = _runs.run_all(
+        run_one,
+        tasks,
+        jobs,
+        label="accuracy",
+        note=note,
+        seconds=lambda r: sum(r["replay_s"].values()) + r["sim_s"],
+        stream=stream,
+    )
     done.sort(key=lambda r: order[r["scenario"], r["seed"]])
     return done
 
@@ -843,7 +821,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     old = out.read_text(encoding="utf-8") if out.exists() else None
     intro = INTRO.format(tol=TOLERANCE_BAR, fine=FINE_TOLERANCE_BAR)
-    write_atomically(out, spliced(old, section, "\n".join(parts), intro))
+    with AtomicOutput(out, newline="\n") as fh:  # the old file stays whole until then
+        fh.write(spliced(old, section, "\n".join(parts), intro))
     print(f"wrote section {section} of {out}", file=sys.stderr)
     return 0
 

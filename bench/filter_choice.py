@@ -33,13 +33,15 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from multiprocessing import Pool
 from pathlib import Path
 from typing import Any, Protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+import _runs  # noqa: E402
 
 from apest.core.change_filter import ChangeAwareFilter  # noqa: E402
 from apest.core.recursive_filter import VarianceAwareFilter  # noqa: E402
@@ -181,17 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     scenarios = [s for s in args.scenarios.split(",") if s]
     tasks = [(s, seed) for s in scenarios for seed in range(1, args.seeds + 1)]
-    runs: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    with Pool(processes=max(1, args.jobs)) as pool:
-        for r in pool.imap_unordered(record, tasks):
-            runs.append(r)
-            print(
-                f"[{len(runs)}/{len(tasks)}] {r['scenario']} seed {r['seed']}: "
-                f"{r['seconds']:.1f} s, {time.perf_counter() - t0:.0f} s in",
-                file=sys.stderr,
-                flush=True,
-            )
+    runs = _runs.run_all(record, tasks, args.jobs, label="filter_choice")
     print(f"{args.seeds} seeds per scenario; bar. Steady brakes: the final estimate's mean")
     print("absolute error (worst wheel); drifting brakes: the estimate in force over the")
     print("last third.\n")

@@ -24,6 +24,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+import _runs  # noqa: E402
 
 #: the filters compared: the default profile, and the same with issue 17's filter
 FILTERS = {
@@ -110,15 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=ROOT / "docs" / "change_filter.png")
     ap.add_argument("--no-plot", action="store_true", help="print the table only")
     args = ap.parse_args(argv)
-    if not args.no_plot:
-        if not args.plot.parent.is_dir():
-            print(f"--plot {args.plot}: the folder does not exist", file=sys.stderr)
-            return 2
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            print("--plot needs matplotlib (the 'plot' extra); or --no-plot", file=sys.stderr)
-            return 2
+    refused = None if args.no_plot else _runs.plot_refused(args.plot)
+    if refused:
+        print(refused, file=sys.stderr)
+        return 2
     truth, reports = replay_both(args.seed)
     drifting = truth["chain"]["drift"]["wheel"]
     print(f"drifting_brake seed {args.seed}: {drifting} drifts; errors in bar\n")

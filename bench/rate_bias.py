@@ -31,13 +31,15 @@ import time
 import tomllib
 from collections import defaultdict
 from importlib import resources
-from multiprocessing import Pool
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+import _runs  # noqa: E402
 
 #: issue 17's onset settings, over the default profile (the "before")
 BEFORE = "[estimator.onset]\nlag_model = 'delay'\nmin_window_s = 0.0\nlag_dead_zone_s = 0.015\n"
@@ -176,28 +178,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=ROOT / "docs" / "rate_bias.png")
     ap.add_argument("--no-plot", action="store_true", help="print the tables only")
     args = ap.parse_args(argv)
-    if not args.no_plot:
-        if not args.plot.parent.is_dir():
-            print(f"--plot {args.plot}: the folder does not exist", file=sys.stderr)
-            return 2
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            print("--plot needs matplotlib (the 'plot' extra); or --no-plot", file=sys.stderr)
-            return 2
+    refused = None if args.no_plot else _runs.plot_refused(args.plot)
+    if refused:
+        print(refused, file=sys.stderr)
+        return 2
     scenarios = list(EFFECTS) if args.effects else [args.scenario]
     tasks: list[Task] = [(s, seed, "") for s in scenarios for seed in range(1, args.seeds + 1)]
-    results: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    with Pool(processes=max(1, args.jobs)) as pool:
-        for r in pool.imap_unordered(run_one, tasks):
-            results.append(r)
-            print(
-                f"[{len(results)}/{len(tasks)}] {r['scenario']} seed {r['seed']}: "
-                f"{r['seconds']:.1f} s, {time.perf_counter() - t0:.0f} s in",
-                file=sys.stderr,
-                flush=True,
-            )
+    results = _runs.run_all(run_one, tasks, args.jobs, label="rate_bias")
     if args.effects:
         print("| effect added to chain_rates | " + " | ".join(SETTINGS) + " |")
         print("|---|" + "---|" * len(SETTINGS))
