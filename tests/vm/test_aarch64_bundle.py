@@ -100,7 +100,7 @@ def emulation_ready() -> None:
     reason = None
     if missing:
         reason = f"{', '.join(missing)} not installed (run tests/vm/install-deps.sh)"
-    elif not as_root():
+    elif as_root() is None:
         reason = "debootstrap needs root (or sudo without a password)"
     if reason:
         if required:
