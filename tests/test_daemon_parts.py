@@ -291,7 +291,7 @@ _FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 def test_socketcan_read_without_python_can_gives_what_python_can_gives(
     frames: list[tuple[bool, int, str, bytes]],
 ) -> None:
-    """BusLink's own socketcan read (bus.raw_socket) against python-can's frame format:
+    """BusLink's own socketcan read (bus.raw_socket, python-can's dissector) against python-can's frame format:
     each frame as python-can builds it for the kernel comes out with the id, data, flags
     and counters python-can's Message says; a closed socket is a queued receive fault."""
     from can.interfaces.socketcan.socketcan import build_can_frame
@@ -302,7 +302,7 @@ def test_socketcan_read_without_python_can_gives_what_python_can_gives(
     box = Inbox(wall=lambda: 7.0)
     link = BusLink(lambda _f: can.Bus(interface="virtual", channel=uuid.uuid4().hex), [], box)
     link.open(0.0)
-    link._raw = b  # as raw_socket gives it for a socketcan bus
+    link.read_socket(b)  # as open does for a kernel-filtered socketcan bus
     want = []
     try:
         for extended, ident, kind, payload in frames:

@@ -37,8 +37,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import can
-from can.util import CAN_FD_DLC
 
+from apest.daemon import pycan
 from apest.daemon.inbox import Inbox
 from apest.daemon.stamps import log_time
 from apest.engine import Engine
@@ -55,8 +55,7 @@ RECEIVE_PER_TICK = 512
 
 BusFactory = Callable[[list[dict[str, Any]]], can.BusABC]
 
-# struct can_frame / canfd_frame (linux/can.h): id with flags, payload length, data at 8
-_CAN_HEADER = struct.Struct("=IB")
+# struct can_frame / canfd_frame (linux/can.h); apest.daemon.pycan splits them
 _TIMESPEC = struct.Struct("@ll")  # SO_TIMESTAMPNS, which python-can turns on
 _DROPS = struct.Struct("=I")  # SO_RXQ_OVFL: frames the kernel dropped for this socket
 _CANFD_MTU = 72
@@ -87,7 +86,9 @@ def keeps_socket(exc: BaseException) -> bool:
 
 def raw_socket(bus: can.BusABC) -> socket.socket | None:
     """The kernel socket of a python-can socketcan bus whose filters the kernel applies
-    (so every frame it holds is one python-can would return), else None.
+    (so every frame it holds is one python-can would return), else None
+    (:func:`apest.daemon.pycan.kernel_socket`, the one place that knows python-can's
+    attributes).
 
     :meth:`BusLink.receive` reads that socket itself: in the QEMU guest on vcan0,
     python-can's ``recv(0)`` took 213 us a frame (select, recvmsg, a ``can.Message``)
@@ -95,10 +96,7 @@ def raw_socket(bus: can.BusABC) -> socket.socket | None:
     (bench/_vm_recv.py, docs/performance.md); at 400 frames a second that is the
     largest single cost of the daemon outside the estimator.
     """
-    if type(bus).__name__ != "SocketcanBus" or not getattr(bus, "_is_filtered", False):
-        return None
-    sock = getattr(bus, "socket", None)
-    return sock if isinstance(sock, socket.socket) else None
+    return pycan.kernel_socket(bus)
 
 
 def tune_socket(sock: socket.socket) -> None:
@@ -212,6 +210,7 @@ class BusLink:
         self._inbox = inbox
         self.bus: can.BusABC | None = None
         self._raw: socket.socket | None = None  # see raw_socket
+        self._dissect: Any = None  # python-can's frame dissector, with _raw
         self._backoff = 0.0
         self._retry_at = 0.0  # reopen / resume sending not before this time
         self._send_failures = 0
@@ -240,12 +239,19 @@ class BusLink:
         except (can.CanError, OSError) as exc:
             return self._fault("open", exc, now)
         self.bus = bus
-        self._raw = raw_socket(bus)
-        if self._raw is not None:
-            tune_socket(self._raw)
+        sock = raw_socket(bus)
+        if sock is not None:
+            self.read_socket(sock)
         self.opened += 1
         self._send_failures = 0
         return None
+
+    def read_socket(self, sock: socket.socket) -> None:
+        """Receive from this kernel socket directly (see :func:`raw_socket`), tuned by
+        :func:`tune_socket`, instead of through the bus's ``recv``."""
+        tune_socket(sock)
+        self._dissect = pycan.frame_dissector()
+        self._raw = sock
 
     def close(self) -> None:
         self._raw = None
@@ -277,11 +283,13 @@ class BusLink:
         return n
 
     def _receive_raw(self, sock: socket.socket, limit: int) -> int:
-        """:meth:`receive` from a socketcan socket without python-can (see raw_socket):
-        the same frames, stamps, flags and errors as its ``recv`` gives."""
+        """:meth:`receive` from a socketcan socket without python-can's ``recv`` (see
+        raw_socket), each frame split by python-can's own dissector
+        (:mod:`apest.daemon.pycan`): the same frames, stamps, flags and errors as its
+        ``recv`` gives (tests/test_bus_adapter.py)."""
         put = self._inbox.put
         recvmsg = sock.recvmsg
-        unpack = _CAN_HEADER.unpack_from
+        dissect = self._dissect
         n = 0
         try:
             while n < limit:
@@ -289,10 +297,9 @@ class BusLink:
                     cf, anc, _flags, _addr = recvmsg(_CANFD_MTU, _ANCILLARY, socket.MSG_DONTWAIT)
                 except BlockingIOError:
                     break
-                can_id, length = unpack(cf)
-                fd = len(cf) == _CANFD_MTU
-                if fd and length not in CAN_FD_DLC:
-                    length = min(i for i in CAN_FD_DLC if i >= length)
+                # the DLC (python-can's len8_dlc included) is not needed: apest decodes
+                # the data bytes, which are python-can's Message.data
+                can_id, _dlc, _fd_flags, data = dissect(cf)
                 stamp = 0.0
                 for _level, kind, value in anc:
                     if kind == SO_TIMESTAMPNS:
@@ -304,9 +311,9 @@ class BusLink:
                 put(
                     stamp,
                     can_id & (0x1FFFFFFF if extended else 0x7FF),
-                    cf[8 : 8 + length],
+                    data,
                     extended,
-                    fd,
+                    len(cf) == _CANFD_MTU,
                     bool(can_id & _CAN_ERR_FLAG),
                     bool(can_id & _CAN_RTR_FLAG),
                 )
