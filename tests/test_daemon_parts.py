@@ -291,9 +291,10 @@ _FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 def test_socketcan_read_without_python_can_gives_what_python_can_gives(
     frames: list[tuple[bool, int, str, bytes]],
 ) -> None:
-    """BusLink's own socketcan read (bus.raw_socket, python-can's dissector) against python-can's frame format:
-    each frame as python-can builds it for the kernel comes out with the id, data, flags
-    and counters python-can's Message says; a closed socket is a queued receive fault."""
+    """BusLink's own socketcan read (bus.raw_socket, python-can's dissector) against
+    python-can's frame format: each frame as python-can builds it for the kernel comes
+    out with the id, data, flags and counters python-can's Message says; a closed
+    socket is a queued receive fault."""
     from can.interfaces.socketcan.socketcan import build_can_frame
 
     from apest.daemon import bus as busmod
