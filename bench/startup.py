@@ -14,6 +14,11 @@ turn, ``--repeat`` rounds) and summarised by the median:
   thread pool numpy would start by itself (``OPENBLAS_NUM_THREADS`` = cores).
 
     .venv/bin/python bench/startup.py [--repeat 7] [--minutes 10]
+    .venv/bin/python bench/startup.py --ready-only --baseline out/apest-base
+
+``--baseline DIR`` adds ``apest run`` until READY=1 of the apest tree in DIR (``git
+archive REV apest dbc | tar -x -C DIR``, run with ``PYTHONPATH=DIR``), interleaved
+with the checkout's; ``--ready-only`` times the interpreter and the READYs alone.
 
 Prints figures; asserts nothing.
 """
@@ -45,14 +50,27 @@ def wall(cmd: list[str], env: dict[str, str] | None = None) -> float:
     return time.perf_counter() - t0
 
 
-def until_ready(workdir: Path) -> float:
-    """Seconds from spawning ``apest run --interface virtual`` to its READY=1."""
+#: CPU seconds (user + system) of each process at its READY=1, by the run's name
+READY_CPU: dict[str, list[float]] = {}
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a process, from /proc (clock ticks of 10 ms)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def until_ready(workdir: Path, tree: Path | None = None) -> float:
+    """Seconds from spawning ``apest run --interface virtual`` to its READY=1 (``tree``:
+    the apest source tree to run instead of the installed one)."""
     path = workdir / "notify.sock"
     path.unlink(missing_ok=True)
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(path))
     sock.settimeout(30.0)
     env = dict(os.environ, NOTIFY_SOCKET=str(path))
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
     cmd = [*APEST, "run", "--interface", "virtual", "--channel", "bench"]
     cmd += ["--state-dir", str(workdir / "state"), "--log-level", "error"]
     t0 = time.perf_counter()
@@ -61,7 +79,9 @@ def until_ready(workdir: Path) -> float:
         while True:
             msg = sock.recv(4096).decode(errors="replace")
             if "READY=1" in msg.split("\n"):
-                return time.perf_counter() - t0
+                took = time.perf_counter() - t0
+                READY_CPU.setdefault(str(tree), []).append(_cpu_s(proc.pid))
+                return took
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
@@ -81,18 +101,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=7, help="rounds (median of these)")
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the replayed drive")
+    ap.add_argument("--baseline", type=Path, help="an apest source tree to time READY=1 of too")
+    ap.add_argument("--ready-only", action="store_true", help="the interpreter and READY=1 only")
     args = ap.parse_args(argv)
     cores = os.cpu_count() or 1
     print(f"# apest start-up ({platform.python_version()}, {platform.machine()}, {cores} cores)")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         log = work / "drive.log"
-        subprocess.run(
+        subprocess.run(  # the replays' drive (a short one with --ready-only: unused)
             [
                 *APEST,
                 *("simulate", "--scenario", "all_wheels_flat", "--seed", "1"),
                 *("--out", str(log), "--truth", str(work / "t.json")),
-                *("--duration", str(args.minutes * 60)),
+                *("--duration", str(1 if args.ready_only else args.minutes * 60)),
             ],
             check=True,
             stdout=subprocess.DEVNULL,
@@ -107,18 +129,30 @@ def main(argv: list[str] | None = None) -> int:
             "apest replay --help": lambda: wall([*APEST, "replay", "--help"]),
             "apest run until READY=1": lambda: until_ready(work),
         }
+        if args.baseline is not None:
+            base_tree = args.baseline.resolve()
+            runs["baseline: apest run until READY=1"] = lambda: until_ready(work, base_tree)
+        if args.ready_only:
+            runs = {k: v for k, v in runs.items() if k == "python -c pass" or "READY" in k}
         times: dict[str, list[float]] = {k: [] for k in runs}
         replays: dict[str, list[tuple[float, float]]] = {"1 thread (apest)": [], "pool": []}
         for _ in range(args.repeat):
             for name, run in runs.items():
                 times[name].append(run())
-            replays["1 thread (apest)"].append(cpu_over_wall(replay, own))
-            replays["pool"].append(cpu_over_wall(replay, pool))
+            if not args.ready_only:
+                replays["1 thread (apest)"].append(cpu_over_wall(replay, own))
+                replays["pool"].append(cpu_over_wall(replay, pool))
     base = statistics.median(times["python -c pass"])
     print("\n| command | median s | min s | vs python -c pass |\n|---|---|---|---|")
     for name, ts in times.items():
         med = statistics.median(ts)
         print(f"| `{name}` | {med:.3f} | {min(ts):.3f} | {med / base:.1f}x |")
+    for tree, cpu in READY_CPU.items():
+        name = "installed" if tree == "None" else tree
+        print(f"CPU s until READY=1 ({name}): median {statistics.median(cpu):.3f}")
+    if args.ready_only:
+        print(f"\nload average {os.getloadavg()[0]:.2f}")
+        return 0
     print(f"\nreplay of a {args.minutes:g}-minute drive, median of {args.repeat}:\n")
     print("| BLAS threads | wall s | CPU s / wall s |\n|---|---|---|")
     for name, rs in replays.items():

@@ -483,3 +483,35 @@ def test_ctrl_c_ends_standard_input_and_the_replay_finishes(ws: Path, tmp_path: 
     assert proc.wait(timeout=60) == 0, proc.stderr.read()
     assert json.loads(out.read_text())["frames"] == 4000
     proc.stdin.close()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--interface", "virtual", "--channel", "x", "--tick-grace-ms", "2"],
+        ["replay", "drive.log", "-q", "--json", "r.json"],
+        [
+            "simulate",
+            "--scenario",
+            "all_wheels_flat",
+            "--seed",
+            "1",
+            "--out",
+            "x.log",
+            "--truth",
+            "t.json",
+        ],
+    ],
+)
+def test_a_command_parsed_by_its_own_parser_as_by_the_whole_one(argv: list[str]) -> None:
+    """main registers the named sub-command alone (start-up); it parses the same."""
+    from apest.cli import build_parser
+
+    assert vars(build_parser(argv[0]).parse_args(argv)) == vars(build_parser().parse_args(argv))
+
+
+def test_an_unknown_command_gets_every_command_to_choose_from() -> None:
+    from apest.cli import COMMANDS, build_parser
+
+    sub = next(a for a in build_parser("rnu")._actions if a.dest == "command")
+    assert sorted(sub.choices) == sorted(c.rsplit(".", 1)[1] for c in COMMANDS)

@@ -62,7 +62,12 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command line. ``command``: when it names a sub-command, that one alone is
+    registered, so ``apest run`` does not import the other commands' modules (their
+    choices read the log formats, the scenarios and the fleet table: a third of the
+    daemon's start-up to READY=1, docs/performance.md); anything else gets them all,
+    for the top-level help and its errors."""
     parser = Parser(
         prog="apest",
         description=(
@@ -73,7 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"apest {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMANDS:
+    names = COMMANDS
+    if command is not None and f"apest.cli.{command}" in COMMANDS:
+        names = (f"apest.cli.{command}",)
+    for name in names:
         importlib.import_module(name).register(sub)
     return parser
 
@@ -104,12 +112,22 @@ def _terminated(_signum: int, _frame: object) -> None:
     raise SystemExit(EXIT_TERM)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    single_threaded()
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def _for_the_user(exc: Exception) -> bool:
+    """Whether ``exc`` is a mistake the user can fix, told in one line (exit 2).
+
+    The classes are imported here, on the way out, so that no command loads the
+    output writer's module (secrets, hashlib) just to name its error."""
     from apest.extras import MissingExtra
     from apest.io.atomic import OutputError
+
+    return isinstance(exc, (UsageError, MissingExtra, OutputError))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    single_threaded()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv[0] if argv else None)
+    args = parser.parse_args(argv)
 
     # the daemon handles SIGTERM itself (it saves its state); signals are the main thread's
     previous = None
@@ -122,7 +140,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         _quiet_stdout()
         return EXIT_PIPE
-    except (UsageError, MissingExtra, OutputError) as exc:
+    except Exception as exc:
+        if not _for_the_user(exc):
+            raise
         with contextlib.suppress(BrokenPipeError):
             print(f"apest {args.command}: {exc}", file=sys.stderr)
         return 2

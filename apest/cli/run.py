@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import threading
@@ -84,7 +85,21 @@ class _PythonCanLog(logging.Handler):
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """``apest run``: a thin wrapper mapping signals onto :class:`Daemon`."""
+    """``apest run``: a thin wrapper mapping signals onto :class:`Daemon`.
+
+    The cyclic garbage collector is off while the daemon's modules load and it starts
+    (a sixth of the start-up's CPU, docs/performance.md): start-up makes no garbage
+    cycles worth collecting, and the daemon collects once, freezes what it built and
+    turns the collector on again before its first tick
+    (:func:`apest.daemon.service._freeze_heap`)."""
+    gc.disable()
+    try:
+        return _run(args)
+    finally:
+        gc.enable()
+
+
+def _run(args: argparse.Namespace) -> int:
     import can
 
     from apest.daemon.service import Daemon, DaemonError, DaemonOptions

@@ -177,6 +177,10 @@ class Daemon:
                     self.engine.set_fit_hook(fit_error_hook(int(self.faults["fit_error"])))
             self.restored = restore_state(self.engine, self.state, self.fingerprint, self.log)
             self._start()
+            # READY=1 as soon as the bus is open, not after the loop's first wait (up to
+            # IDLE_WAIT_S) nor the heap's collection (tens of ms): frames that arrive
+            # meanwhile wait in the socket with their receive stamps
+            self._announce_ready(self.clock.monotonic())
             _freeze_heap()
             self._loop(stop)
         finally:
@@ -245,10 +249,7 @@ class Daemon:
         link, every = self.link, self._every
         for fault in link.poll(now):
             self._bus_fault(fault)
-        if link.is_open and not self.ready.is_set():
-            self.ready.set()
-            self.guard.opened(now)
-            self.notifier.ready(status_line(self.engine, 0, True))
+        self._announce_ready(now)
         if every["check"].due(now):
             self._stale = self.reporter.inputs(
                 self.engine, self.ticker.stamp_now(self.clock.wall())
@@ -268,6 +269,13 @@ class Daemon:
             self._reload.clear()
             self.reload()
             every["save"].period = self.config.daemon.save_interval_s
+
+    def _announce_ready(self, now: float) -> None:
+        """READY=1, once: when the bus is first open (the state was restored before)."""
+        if self.link.is_open and not self.ready.is_set():
+            self.ready.set()
+            self.guard.opened(now)
+            self.notifier.ready(status_line(self.engine, 0, True))
 
     def _send(self, frames: dict[int, bytes]) -> None:
         now = self.clock.monotonic()
@@ -374,7 +382,9 @@ def _freeze_heap() -> None:
     """Exempt what start-up built (cantools, numpy, the engine) from the cyclic GC.
 
     A full collection over those objects takes about 10 ms, a whole tick; frozen,
-    the collector only scans what the loop allocates since.
+    the collector only scans what the loop allocates since. The collector is on
+    afterwards, also when ``apest run`` turned it off for the start-up.
     """
     gc.collect()
     gc.freeze()
+    gc.enable()
