@@ -15,12 +15,15 @@ recorder thread watches the bus. Figures:
   the least-squares slope per hour after the warm-up. (The sender and recorder
   share the process, so this is an upper bound.)
 - tick duration: the daemon's own per-tick timing (drain, decode, core, send).
-- latency: on the bus, from the last input frame of a 10 ms cycle to the last
-  estimate frame (RR) the daemon published after it; both times are the virtual
-  bus's send stamps.
+- latency: on the bus (the virtual bus's send stamps), from the last input frame of
+  a tick's 10 ms cycle to the last estimate frame (RR) published for it, and split
+  by what ran the tick (:class:`Recorder`): the next cycle's wheel-speed frame
+  (``close_latency``: from that frame) or the daemon's clock after the grace
+  (``clock_latency``; ``--tick-grace-ms 2`` makes that the usual path).
 
     .venv/bin/python bench/daemon_load.py [--duration 120] [--json out/daemon_load.json]
     .venv/bin/python bench/daemon_load.py --profile --duration 60   # where the time goes
+    .venv/bin/python bench/daemon_load.py --tick-grace-ms 2         # ticks by the clock
     .venv/bin/python bench/daemon_load.py --vm [--duration 600] [--baseline DIR]
 
 ``--vm`` runs ``apest run`` in the QEMU guest on a real vcan instead (bench/_vm_load.py),
@@ -145,30 +148,59 @@ class Sender(threading.Thread):
 
 
 class Recorder(threading.Thread):
-    """Latency of each estimate publication after the last input frame before it."""
+    """Latency of each estimate publication, split by what ran its tick.
 
-    def __init__(self, channel: str, stop: threading.Event):
+    A tick (the tick rule, apest.tickrule) is at its cycle's wheel-speed frame (the
+    anchor) plus the lock offset. The daemon runs it when the next cycle's anchor
+    comes in (the *frame* path) or, when the socket is drained, once its clock has
+    passed the tick's time plus the grace (the *clock* path). An RR estimate seen
+    less than offset + grace after the latest anchor came by the frame path and
+    carries the cycle before that anchor; a later one came by the clock and carries
+    the latest anchor's cycle. Figures, from the bus stamps:
+
+    - ``latencies``: from the last input frame of the tick's own cycle to the RR
+      frame ("frame-in to estimate-out", both paths);
+    - ``close_latencies``: frame path, from the anchor that closed the tick to RR;
+    - ``clock_latencies``: clock path, from the last input of the cycle to RR.
+    """
+
+    def __init__(self, channel: str, stop: threading.Event, offset_s: float, grace_s: float):
         super().__init__(name="bench-recorder", daemon=True)
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.stop_ = stop
         self.cpu = 0.0
+        self.split_s = offset_s + grace_s
         self.latencies: list[float] = []
+        self.close_latencies: list[float] = []
+        self.clock_latencies: list[float] = []
         self.estimates = 0
         self.measure = False
 
     def run(self) -> None:
-        last_input = None
+        anchor: float | None = None
+        last: float | None = None  # the last input of the latest anchor's cycle
+        before: float | None = None  # the last input of the cycle before it
         while not self.stop_.is_set():
             msg = self.bus.recv(0.2)
             self.cpu = time.thread_time()
             if msg is None:
                 continue
-            if msg.arbitration_id == LAST_INPUT:
-                last_input = msg.timestamp
-            elif msg.arbitration_id == LAST_ESTIMATE:
+            ident, t = msg.arbitration_id, msg.timestamp
+            if ident == INPUT_IDS[0]:
+                anchor, before, last = t, last, None
+            elif ident == LAST_INPUT:
+                last = t
+            elif ident == LAST_ESTIMATE:
                 self.estimates += 1
-                if self.measure and last_input is not None:
-                    self.latencies.append(msg.timestamp - last_input)
+                if not self.measure or anchor is None:
+                    continue
+                if t - anchor < self.split_s:
+                    if before is not None:
+                        self.latencies.append(t - before)
+                        self.close_latencies.append(t - anchor)
+                elif last is not None:
+                    self.latencies.append(t - last)
+                    self.clock_latencies.append(t - last)
         self.bus.shutdown()
 
 
@@ -225,7 +257,10 @@ class Profiles:
 
 
 def host_figures(
-    duration: float, sample: float, profiles: Profiles | None = None
+    duration: float,
+    sample: float,
+    profiles: Profiles | None = None,
+    grace_ms: float | None = None,
 ) -> dict[str, Any]:
     """The in-process run on python-can's virtual bus (see the module docstring)."""
     if profiles is not None:
@@ -242,7 +277,12 @@ def host_figures(
         ],
     )
     daemon = Daemon(
-        DaemonOptions(interface="virtual", channel=channel, state_dir=str(tmp)),
+        DaemonOptions(
+            interface="virtual",
+            channel=channel,
+            state_dir=str(tmp),
+            tick_grace_s=None if grace_ms is None else grace_ms / 1000,
+        ),
         config=load_config(),
         notifier=SystemdNotifier(env={}),
         log=log,
@@ -254,7 +294,8 @@ def host_figures(
     dt = threading.Thread(target=target, args=(stop,), name="apest-daemon", daemon=True)
     dt.start()
     daemon.ready.wait(30)
-    sender, recorder = Sender(channel, drive, stop), Recorder(channel, stop)
+    sender = Sender(channel, drive, stop)
+    recorder = Recorder(channel, stop, daemon.config.can.lock_offset_s, daemon.ticker.grace)
     recorder.start()
     sender.start()
     t_start = time.monotonic()
@@ -282,7 +323,7 @@ def host_figures(
     proc_pct = 100 * (p1 - p0) / wall
     helpers_pct = 100 * ((s1 - s0) + (r1 - r0)) / wall
     ticks = daemon.tick_times.values()[ticks0:]
-    lat = recorder.latencies
+    lat, close, clock = recorder.latencies, recorder.close_latencies, recorder.clock_latencies
     after_warmup = [s for s in rss if s[0] >= WARMUP_S]
     c = daemon.engine.decode_counters
     figures: dict[str, Any] = {
@@ -306,6 +347,13 @@ def host_figures(
         "latency_ms_p99": round(1e3 * pct(lat, 0.99), 3),
         "latency_ms_max": round(1e3 * max(lat), 3) if lat else None,
         "estimate_publications": len(lat),
+        "tick_grace_ms": round(1e3 * daemon.ticker.grace, 3),
+        "by_frame": len(close),
+        "close_latency_ms_p50": round(1e3 * pct(close, 0.5), 3),
+        "close_latency_ms_p99": round(1e3 * pct(close, 0.99), 3),
+        "by_clock": len(clock),
+        "clock_latency_ms_p50": round(1e3 * pct(clock, 0.5), 3),
+        "clock_latency_ms_p99": round(1e3 * pct(clock, 0.99), 3),
         "frames_sent": sender.sent,
         "frames_received": daemon.inbox.received,
         "frames_dropped": daemon.inbox.dropped,
@@ -376,6 +424,12 @@ def main() -> int:
         help="host run under cProfile (tick and receive threads): where the time goes "
         "(the CPU figures are then inflated by the profiler)",
     )
+    ap.add_argument(
+        "--tick-grace-ms",
+        type=float,
+        default=None,
+        help="the host daemon's tick grace (apest run --tick-grace-ms; default its 50 ms)",
+    )
     args = ap.parse_args()
 
     out: dict[str, Any] = {}
@@ -406,7 +460,7 @@ def main() -> int:
         host_s = args.duration or 120.0
     if host_s > 0:
         profiles = Profiles() if args.profile else None
-        host = host_figures(host_s, args.sample or 5.0, profiles)
+        host = host_figures(host_s, args.sample or 5.0, profiles, args.tick_grace_ms)
         print_table(
             f"apest daemon in-process on the host, virtual bus, 4 inputs at 100 Hz, "
             f"{host['duration_s']:.0f} s measured",
