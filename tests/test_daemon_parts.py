@@ -338,3 +338,43 @@ def test_socketcan_read_without_python_can_gives_what_python_can_gives(
         b.close()
         link.close()
     assert busmod.raw_socket(can.Bus(interface="virtual", channel="x")) is None
+
+
+# -- the ticker's wake-up ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("grace_s", [0.002, 0.05])
+def test_the_ticker_wakes_once_a_tick(grace_s: float) -> None:
+    """A grace shorter than a period less the lock offset: the clock runs every tick,
+    so the loop sleeps until the next tick's deadline as the last wheel-speed frame
+    predicts it, without waking for that frame; the default grace: the frame closes
+    the tick, so the loop wakes just before it is expected and waits for it."""
+    from apest.daemon.clock import Clock
+    from apest.daemon.ticker import EARLY_S, Ticker
+    from apest.engine import Engine
+
+    engine = Engine(load_config())
+    offset, dt = engine.rule.offset, engine.rule.dt
+    now = [100.0]
+    inbox = Inbox(wall=lambda: now[0])
+    ticker = Ticker(
+        engine,
+        inbox,
+        Clock(wall=lambda: now[0], monotonic=lambda: now[0]),
+        own_ids=frozenset(engine.encoder.output_ids),
+        on_foreign=lambda _i, _t: None,
+        log=None,
+        grace_s=grace_s,
+    )
+    assert ticker.wake() == (None, True)  # no frame yet: wait for one
+    inbox.put(100.0, 0x18FF100B, bytes(8), True, False)  # the wheel speeds: the anchor
+    assert ticker.cycle().ticks == 0
+    wake, listen = ticker.wake()
+    if grace_s > 0.005:
+        assert listen and wake == pytest.approx(100.0 + dt - EARLY_S)
+        return
+    assert not listen and wake == pytest.approx(100.0 + offset + grace_s)  # this tick's
+    now[0] = wake
+    assert ticker.cycle().ticks == 1  # run by the clock
+    wake, listen = ticker.wake()
+    assert not listen and wake == pytest.approx(100.0 + dt + offset + grace_s)  # the next

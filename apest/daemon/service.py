@@ -223,15 +223,19 @@ class Daemon:
         while not stop.is_set():
             # sleep until the next wheel-speed frame is due (the rest of its bus cycle
             # queues meanwhile), then wait for a frame: the first one stamped after a
-            # pending tick runs it; if none comes, the tick is run once it is due
+            # pending tick runs it; if none comes, the tick is run once it is due. With
+            # a short grace the clock runs every tick: sleep until it is due, and read
+            # its whole cycle then (Ticker.wake: one wake-up per tick)
             wall = clock.wall()
-            soon, due = ticker.next_frame(), ticker.deadline()
-            if soon is not None and due is not None:
-                soon = min(soon, due)
-            if soon is not None and soon > wall and stop.wait(min(soon - wall, IDLE_WAIT_S)):
-                break
-            due = ticker.deadline()
-            link.wait(IDLE_WAIT_S if due is None else min(IDLE_WAIT_S, due - clock.wall()))
+            wake, listen = ticker.wake()
+            if wake is not None and wake > wall:
+                if stop.wait(min(wake - wall, IDLE_WAIT_S)):
+                    break
+            else:
+                listen = True  # the predicted time has passed (a late frame): wait for it
+            if listen:
+                due = ticker.deadline()
+                link.wait(IDLE_WAIT_S if due is None else min(IDLE_WAIT_S, due - clock.wall()))
             t0 = clock.monotonic()
             drained = link.receive() < RECEIVE_PER_TICK
             cycle = ticker.cycle(drained)

@@ -127,6 +127,29 @@ class Ticker:
             return None
         return rule.last_anchor + self.dt - EARLY_S + self._offset
 
+    def wake(self) -> tuple[float | None, bool]:
+        """When (the wall clock) the loop next wakes, and whether it then waits on the
+        bus for a frame (True) or runs at once what has come and is due (False).
+
+        One wake-up per tick: while a tick's time plus the lock offset and the grace
+        falls before the next wheel-speed frame after it (a grace shorter than a period
+        less the offset), the daemon's clock runs every tick; the loop then sleeps
+        until the next tick's deadline as the last anchor predicts it, and reads the
+        whole bus cycle at once, instead of also waking for its wheel-speed frame.
+        Otherwise (the default grace) the frame closes the tick: the loop sleeps until
+        just before the frame is expected, then waits for it. ``(None, True)``: no
+        frame is expected (before the first, or idle); wait for one, up to the
+        deadline if there is one."""
+        due = self.deadline()
+        soon = self.next_frame()
+        if soon is None:
+            return None, True
+        rule = self.engine.rule
+        if rule.offset + self.grace < self.dt - EARLY_S:
+            predicted = soon + EARLY_S + rule.offset + self.grace
+            return (predicted if due is None else min(due, predicted)), False
+        return (soon if due is None else min(due, soon)), True
+
     def cycle(self, drained: bool = True) -> Cycle:
         """Feed what was received, run the ticks that are due, and say what to send.
 
