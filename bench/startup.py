@@ -50,8 +50,16 @@ def wall(cmd: list[str], env: dict[str, str] | None = None) -> float:
     return time.perf_counter() - t0
 
 
-#: CPU seconds (user + system) of each process at its READY=1, by the run's name
+#: CPU seconds (user + system) and RSS (MB) of each process at its READY=1, by tree
 READY_CPU: dict[str, list[float]] = {}
+READY_RSS: dict[str, list[float]] = {}
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
 
 
 def _cpu_s(pid: int) -> float:
@@ -81,6 +89,7 @@ def until_ready(workdir: Path, tree: Path | None = None) -> float:
             if "READY=1" in msg.split("\n"):
                 took = time.perf_counter() - t0
                 READY_CPU.setdefault(str(tree), []).append(_cpu_s(proc.pid))
+                READY_RSS.setdefault(str(tree), []).append(_rss_mb(proc.pid))
                 return took
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -149,7 +158,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| `{name}` | {med:.3f} | {min(ts):.3f} | {med / base:.1f}x |")
     for tree, cpu in READY_CPU.items():
         name = "installed" if tree == "None" else tree
-        print(f"CPU s until READY=1 ({name}): median {statistics.median(cpu):.3f}")
+        rss = statistics.median(READY_RSS[tree])
+        print(
+            f"CPU s until READY=1 ({name}): median {statistics.median(cpu):.3f}, RSS {rss:.1f} MB"
+        )
     if args.ready_only:
         print(f"\nload average {os.getloadavg()[0]:.2f}")
         return 0
