@@ -131,9 +131,10 @@ class Ticker:
         """When (the wall clock) the loop next wakes, and whether it then waits on the
         bus for a frame (True) or runs at once what has come and is due (False).
 
-        One wake-up per tick: while a tick's time plus the lock offset and the grace
-        falls before the next wheel-speed frame after it (a grace shorter than a period
-        less the offset), the daemon's clock runs every tick; the loop then sleeps
+        One wake-up per tick: while a tick's deadline (its wheel-speed frame's stamp
+        plus the lock offset and the grace) falls before the next wheel-speed frame (a
+        grace shorter than a period less the offset), the daemon's clock runs every
+        tick; the loop then sleeps
         until the next tick's deadline as the last anchor predicts it, and reads the
         whole bus cycle at once, instead of also waking for its wheel-speed frame.
         Otherwise (the default grace) the frame closes the tick: the loop sleeps until
