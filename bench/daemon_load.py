@@ -287,7 +287,8 @@ def host_figures(
         notifier=SystemdNotifier(env={}),
         log=log,
     )
-    daemon.tick_times = Durations(size=int((duration + WARMUP_S) * 100) + 1000)
+    # room for every cycle of the run (a cycle per wake-up: up to a few per core tick)
+    daemon.tick_times = Durations(size=int((duration + WARMUP_S) * 400) + 1000)
     stop = threading.Event()
     rss: list[tuple[float, float]] = [(0.0, rss_mb())]
     target = daemon.run if profiles is None else profiles.wrap("tick thread", daemon.run)
@@ -302,6 +303,7 @@ def host_figures(
     time.sleep(WARMUP_S)
     recorder.measure = True
     ticks0 = daemon.tick_times.count
+    core0 = daemon.engine.estimator.ticks
     tids = daemon_threads(dt)
     w0, p0, s0, r0 = time.monotonic(), time.process_time(), sender.cpu, recorder.cpu
     d0 = thread_cpu_s(tids)
@@ -322,7 +324,8 @@ def host_figures(
     wall = w1 - w0
     proc_pct = 100 * (p1 - p0) / wall
     helpers_pct = 100 * ((s1 - s0) + (r1 - r0)) / wall
-    ticks = daemon.tick_times.values()[ticks0:]
+    ticks = daemon.tick_times.since(ticks0)
+    core_ticks = daemon.engine.estimator.ticks - core0
     lat, close, clock = recorder.latencies, recorder.close_latencies, recorder.clock_latencies
     after_warmup = [s for s in rss if s[0] >= WARMUP_S]
     c = daemon.engine.decode_counters
@@ -339,6 +342,8 @@ def host_figures(
         "rss_mb_per_hour": round(slope_per_hour(after_warmup), 2),
         "ticks": len(ticks),
         "tick_rate_hz": round(len(ticks) / wall, 2),
+        "core_ticks": core_ticks,
+        "cycles_per_core_tick": round(len(ticks) / core_ticks, 2) if core_ticks else None,
         "tick_ms_p50": round(1e3 * pct(ticks, 0.5), 3),
         "tick_ms_p99": round(1e3 * pct(ticks, 0.99), 3),
         "tick_ms_max": round(1e3 * max(ticks), 3) if ticks else None,
