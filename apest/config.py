@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from apest.core.inputs import VEHICLE_INPUTS
 from apest.core.params import (
     DerivativeParams,
     EstimatorParams,
@@ -36,7 +37,6 @@ from apest.core.params import (
     WecoParams,
     WheelSpec,
 )
-from apest.core.signals import VEHICLE_INPUTS
 
 DATA_DIR = Path(__file__).parent / "data"
 BUILTIN_DBC = DATA_DIR / "apest.dbc"

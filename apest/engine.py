@@ -41,18 +41,30 @@ import numpy.typing as npt
 from apest.config import Config, ConfigError
 from apest.core.estimator import Estimator, FitHook, Marks
 from apest.core.event import EventResult
+from apest.core.inputs import InputName
 from apest.core.resample import Resampler
-from apest.core.signals import VEHICLE_INPUTS
 from apest.core.wheel import Snapshot, WheelEstimator
 from apest.io.codec import DecodeCounters, InputDecoder, MessageDecoder, OutputEncoder
 from apest.tickrule import TickRule
 
-#: input groups of APEST_Status.StaleInputs / MissingInputs (bit -> inputs)
+#: input groups of APEST_Status.StaleInputs / MissingInputs (bit -> the inputs' kinds,
+#: docs/interface.md): wheel speeds, brake pressures, the driver's, the vehicle's
 STATUS_GROUPS: tuple[tuple[int, tuple[str, ...]], ...] = (
-    (1, ("speed_",)),
-    (2, ("pressure_",)),
-    (4, VEHICLE_INPUTS[:7]),
-    (8, VEHICLE_INPUTS[7:]),
+    (1, ("speed",)),
+    (2, ("pressure",)),
+    (
+        4,
+        (
+            "brake_pedal",
+            "accelerator_pedal",
+            "brake_switch",
+            "abs_active",
+            "retarder_active",
+            "exhaust_brake_active",
+            "clutch_open",
+        ),
+    ),
+    (8, ("road_slope", "wheel_torque", "torque_loss")),
 )
 
 Published = tuple[int, bytes]
@@ -98,8 +110,8 @@ class Engine:
         #: said so
         self.rule = TickRule(dt, config.can.lock_offset_s, stale_ticks + self._every_estimate)
         self._group_idx = [
-            (bit, [i for n, i in self._store.index.items() if n.startswith(prefixes)])
-            for bit, prefixes in STATUS_GROUPS
+            (bit, [i for n, i in self._store.index.items() if InputName.parse(n).kind in kinds])
+            for bit, kinds in STATUS_GROUPS
         ]
         self.t_start: float | None = None
         self.overruns = 0
@@ -114,12 +126,12 @@ class Engine:
         self._arrived_t = [math.nan] * len(names)
         if config.resample == "linear":
             self.resample_delay = config.can.resample_delay_s
-            interpolated = [n.startswith("speed_") for n in names]
+            interpolated = [InputName.parse(n).kind == "speed" for n in names]
             self._resampler = Resampler(len(names), interpolated, self.resample_delay)
         #: each input message's store indices (feed runs per frame: 400 a second)
         self._target_idx = {id(m): tuple(i for i, _ in m.targets) for m in self.decoder.messages}
         #: the anchor of the tick rule: the first wheel's speed (its store index, message)
-        self._anchor = self._store.index[f"speed_{self._wheel_names[0]}"]
+        self._anchor = self._store.index[str(InputName("speed", self._wheel_names[0]))]
         self._anchor_msg = next(
             (m for m in self.decoder.messages if any(i == self._anchor for i, _ in m.targets)),
             None,

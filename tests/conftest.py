@@ -13,6 +13,7 @@ from hypothesis import Phase, settings
 
 from apest.core.estimator import Estimator
 from apest.core.event import EventResult
+from apest.core.inputs import InputName
 from apest.core.params import (
     DerivativeParams,
     EstimatorParams,
@@ -94,7 +95,7 @@ class Rig:
         self.store = self.est.store
         self.values = {n: QUIET.get(n, 0.0) for n in self.store.names}
         for w in params.wheels:
-            self.values[f"speed_{w.name}"] = 50.0
+            self.values[str(InputName("speed", w.name))] = 50.0
         self.frozen: set[str] = set()  # inputs not refreshed (they go stale)
         self.k = 0
         self.events: list[EventResult] = []
@@ -111,10 +112,10 @@ class Rig:
         persist; ``temp`` values apply to this tick only."""
         if "v" in values:
             v = values.pop("v")
-            values.update({f"speed_{w.name}": v for w in self.params.wheels})
+            values.update({str(InputName("speed", w.name)): v for w in self.params.wheels})
         if "p" in values:
             p = values.pop("p")
-            values.update({f"pressure_{w.name}": p for w in self.params.wheels})
+            values.update({str(InputName("pressure", w.name)): p for w in self.params.wheels})
         self.values.update(values)
         now = dict(self.values, **(temp or {}))
         t = self.t(self.k)

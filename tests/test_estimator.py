@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 from apest.core.estimator import Estimator
 from apest.core.event import REJECT_REASONS, WheelState
+from apest.core.inputs import VEHICLE_INPUTS
 from apest.core.params import WheelSpec
-from apest.core.signals import VEHICLE_INPUTS
 
 BEFORE_DEV = 3  # event tick i before the point of deviation
 AFTER_DEV = 25  # event tick i after it (the event is still on)
@@ -304,7 +304,8 @@ def test_estimate_stays_between_initial_and_observations(brakes: list[dict]) -> 
 
 
 def test_signal_store_missing_and_stale() -> None:
-    from apest.core.signals import SignalStore, wheel_inputs
+    from apest.core.inputs import wheel_inputs
+    from apest.core.signals import SignalStore
 
     s = SignalStore(["a", *wheel_inputs("FL")])
     assert s.names == ("a", "speed_FL", "pressure_FL")

@@ -36,6 +36,7 @@ from hypothesis import strategies as st
 from apest.config import PROFILES, load_config, parse_config
 from apest.core.estimator import Estimator
 from apest.core.event import REJECT_REASONS, EventResult
+from apest.core.inputs import InputName
 from apest.core.params import EstimatorParams
 from apest.replay.bulk import fast_replay_log
 from apest.replay.streaming import replay_log
@@ -152,8 +153,8 @@ def _rows(est: Estimator, drive: Drive, disturb: int) -> tuple[FloatArray, Float
     values[:, idx["road_slope"]] = 0.5
     times = np.repeat((t - 0.003)[:, None], len(idx), axis=1)
     for j, w in enumerate(WHEELS):
-        values[:, idx[f"speed_{w}"]] = drive.speeds[:, j]
-        values[:, idx[f"pressure_{w}"]] = drive.pressures[:, j]
+        values[:, idx[str(InputName("speed", w))]] = drive.speeds[:, j]
+        values[:, idx[str(InputName("pressure", w))]] = drive.pressures[:, j]
     cols = [idx[f"{kind}_{w}"] for kind in ("speed", "pressure") for w in WHEELS]
     cols += [idx["wheel_torque"], idx["road_slope"]]
     for _ in range(disturb):

@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from apest.config import PROFILES
 from apest.core.estimator import Estimator, Marks
 from apest.core.event import EventResult
+from apest.core.inputs import InputName
 from apest.core.params import EstimatorParams, EventParams, WecoParams
 
 Rows = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]
@@ -53,17 +54,19 @@ def _drive(est: Estimator, seed: int, n: int, disturb: int) -> Rows:
         p = np.floor((press * rng.uniform(0.9, 1.1)) / 0.05) * 0.05
         theta = 0.3 + 0.05 * j
         decel += np.maximum(p - theta, 0.0)
-        values[:, idx[f"pressure_{w}"]] = p
+        values[:, idx[str(InputName("pressure", w))]] = p
     v0 = 40.0 + 30.0 * rng.random()
     body = v0 - np.cumsum(decel) * 0.01 * 0.8 * 3.6 / len(wheels)
     for j, w in enumerate(wheels):
-        slip = np.maximum(values[:, idx[f"pressure_{w}"]] - (0.3 + 0.05 * j), 0.0) * 0.4
+        slip = (
+            np.maximum(values[:, idx[str(InputName("pressure", w))]] - (0.3 + 0.05 * j), 0.0) * 0.4
+        )
         noise = rng.normal(0.0, 0.02, n)
-        values[:, idx[f"speed_{w}"]] = np.round((body - slip + noise) * 256) / 256
+        values[:, idx[str(InputName("speed", w))]] = np.round((body - slip + noise) * 256) / 256
     # repeated speed frames: the tick sees no new sample now and then
     rep = rng.random(n) < 0.03
     for w in wheels:
-        c = idx[f"speed_{w}"]
+        c = idx[str(InputName("speed", w))]
         for i in np.flatnonzero(rep)[1:]:
             values[i, c], times[i, c] = values[i - 1, c], times[i - 1, c]
     names = list(idx)
@@ -81,9 +84,9 @@ def _drive(est: Estimator, seed: int, n: int, disturb: int) -> Rows:
         elif kind == 3 and "accelerator_pressed" not in idx and "accelerator_pedal" in idx:
             values[a:b, idx["accelerator_pedal"]] = 12.0
         elif kind == 4:
-            values[a:b, idx[f"speed_{wheels[0]}"]] += 3.0  # turning
+            values[a:b, idx[str(InputName("speed", wheels[0]))]] += 3.0  # turning
         else:
-            values[a:b, idx[f"speed_{wheels[-1]}"]] = 5.0  # below the speed window
+            values[a:b, idx[str(InputName("speed", wheels[-1]))]] = 5.0  # below the speed window
     return t, values, times
 
 

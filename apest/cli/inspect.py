@@ -152,6 +152,7 @@ def _shown(path: Any) -> str:
 
 def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, list[str]]:
     """The table for the terminal, and the one-line problems (missing roles first)."""
+    from apest.core.inputs import InputName
     from apest.io.codec import format_id, group_digits
     from apest.text import table as text_table
 
@@ -176,7 +177,7 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
     max_age = config.estimator.stale_after_s
     slow_speeds: list[float] = []
     wheels_first = sorted(
-        decoder.roles.items(), key=lambda nr: not nr[0].startswith(("speed_", "pressure_"))
+        decoder.roles.items(), key=lambda nr: InputName.parse(nr[0]).wheel is None
     )
     for name, role in wheels_first:
         s = ins.roles[name]
@@ -209,12 +210,13 @@ def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, l
                 f"estimator.stale_after_s = {max_age:g} s: it goes stale between frames; "
                 "raise stale_after_s"
             )
-        if name.startswith("speed_") and rate is not None and rate < MIN_SPEED_HZ * 0.95:
+        is_speed = InputName.parse(name).kind == "speed"
+        if is_speed and rate is not None and rate < MIN_SPEED_HZ * 0.95:
             notes.append(
                 f"{role.label}: {rate:.1f} Hz is below the {MIN_SPEED_HZ:g} Hz the method "
                 "needs (docs/vehicles.md)"
             )
-        elif name.startswith("speed_") and rate is not None and rate < 90.0:
+        elif is_speed and rate is not None and rate < 90.0:
             slow_speeds.append(rate)
     if slow_speeds and config.resample == "hold":
         notes.append(

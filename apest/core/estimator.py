@@ -32,10 +32,11 @@ import numpy.typing as npt
 
 from apest.core.event import GATE_REASONS, EventResult
 from apest.core.history import RawHistory, Window
+from apest.core.inputs import VEHICLE_INPUTS, InputName, wheel_inputs
 from apest.core.onset_design import load_transfer
 from apest.core.onset_fit import WheelFit, fit_steps
 from apest.core.params import EstimatorParams
-from apest.core.signals import VEHICLE_INPUTS, SignalStore, wheel_inputs
+from apest.core.signals import SignalStore
 from apest.core.wheel import Snapshot, WheelEstimator
 
 #: gate reasons by the codes :meth:`Estimator.tick_many` works with (0: none)
@@ -99,8 +100,8 @@ class Estimator:
         self.store = SignalStore(names)
         idx = self.store.index
         self.wheels = [WheelEstimator(w.name, params) for w in params.wheels]
-        self._speed = [idx[f"speed_{w.name}"] for w in params.wheels]
-        self._press = [idx[f"pressure_{w.name}"] for w in params.wheels]
+        self._speed = [idx[str(InputName("speed", w.name))] for w in params.wheels]
+        self._press = [idx[str(InputName("pressure", w.name))] for w in params.wheels]
         partner: list[int | None] = []
         for w in params.wheels:
             others = [

@@ -1,9 +1,10 @@
 """The signal store: the latest value of each input and when it arrived.
 
 The CAN listener (or a log reader) writes decoded values with :meth:`SignalStore.set`;
-the 100 Hz tick reads them. A value is *missing* when it is NaN (a J1939 "not
-available" or "error" code) and *stale* when it is older than the configured
-age. Inputs not configured for a vehicle are simply absent from the store.
+the 100 Hz tick reads them. Its names are those of :mod:`apest.core.inputs`. A value
+is *missing* when it is NaN (a J1939 "not available" or "error" code) and *stale* when
+it is older than the configured age. Inputs not configured for a vehicle are simply
+absent from the store.
 
 >>> s = SignalStore(["speed_FL"])
 >>> s.set(s.index["speed_FL"], 42.0, t=10.00)
@@ -15,25 +16,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-
-#: vehicle-level inputs, in the order of docs/interface.md
-VEHICLE_INPUTS: tuple[str, ...] = (
-    "brake_pedal",
-    "accelerator_pedal",
-    "brake_switch",
-    "abs_active",
-    "retarder_active",
-    "exhaust_brake_active",
-    "clutch_open",
-    "road_slope",
-    "wheel_torque",
-    "torque_loss",
-)
-
-
-def wheel_inputs(wheel: str) -> tuple[str, str]:
-    """The store names of a wheel's speed and pressure inputs."""
-    return f"speed_{wheel}", f"pressure_{wheel}"
 
 
 class SignalStore:

@@ -55,6 +55,7 @@ from pathlib import Path
 from typing import Any
 
 from apest.config import BUILTIN_DBC, Config, ConfigError, unit_factor
+from apest.core.inputs import InputName
 
 NAN = math.nan
 INF = math.inf
@@ -393,16 +394,16 @@ def load_dbc(path: Any) -> Any:
 
 def _config_key(store_name: str) -> str:
     """The config key that maps a store input: inputs.X or wheels.W.speed/pressure."""
-    kind, _, wheel = store_name.partition("_")
-    if kind in ("speed", "pressure"):
-        return f"wheels.{wheel}.{kind}"
+    name = InputName.parse(store_name)
+    if name.wheel is not None:
+        return f"wheels.{name.wheel}.{name.kind}"
     return f"inputs.{store_name}"
 
 
 def role_label(store_name: str) -> str:
     """How an operator calls an input: ``FL speed``, ``abs_active``."""
-    kind, _, wheel = store_name.partition("_")
-    return f"{wheel} {kind}" if kind in ("speed", "pressure") else store_name
+    name = InputName.parse(store_name)
+    return store_name if name.wheel is None else f"{name.wheel} {name.kind}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -514,11 +515,12 @@ def _unit_of(
     store_name: str, sig: Any, config: Config, key: str, ref: str
 ) -> tuple[float, str, str]:
     """(factor onto apest's unit, that unit, the DBC's unit) of an input signal."""
-    kind, _, wheel = store_name.partition("_")
+    name = InputName.parse(store_name)
+    kind = name.wheel_kind
     dbc_unit = (sig.unit or "").strip()
-    if kind not in ("speed", "pressure"):
+    if kind is None or name.wheel is None:
         return 1.0, dbc_unit, dbc_unit
-    wc = config.wheels[wheel]
+    wc = config.wheels[name.wheel]
     override = wc.speed_unit if kind == "speed" else wc.pressure_unit
     unit = override or dbc_unit
     target = "km/h" if kind == "speed" else "bar"
@@ -527,7 +529,7 @@ def _unit_of(
         raise ConfigError(
             f'{key} = "{ref}": the DBC gives no unit; set {key}_unit (one of {known})'
         )
-    factor = unit_factor("speed" if kind == "speed" else "pressure", unit)
+    factor = unit_factor(kind, unit)
     if factor is None:
         raise ConfigError(
             f'{key} = "{ref}": unit "{unit}" is not a {kind} unit apest knows ({known});'
@@ -549,8 +551,8 @@ class InputDecoder:
             semantics = "j1939"  # PGN matching is J1939 whatever the file says
         refs: dict[str, str] = {n: r for n, r in config.inputs.items() if r}
         for w, wc in config.wheels.items():
-            refs[f"speed_{w}"] = wc.speed
-            refs[f"pressure_{w}"] = wc.pressure
+            refs[str(InputName("speed", w))] = wc.speed
+            refs[str(InputName("pressure", w))] = wc.pressure
         by_msg: dict[str, tuple[Any, list[tuple[int, CompiledSignal]]]] = {}
         self.input_message: dict[str, str] = {}
         self.roles: dict[str, Role] = {}
