@@ -313,15 +313,14 @@ class Engine:
         key = (w.name, snap, stale)
         frame = self._encoded.get(key)
         if frame is None:
-            estimate, last_observed, count, spread, implausible = snap
             frame = self.encoder.estimate(
                 w.name,
                 {
-                    "ApplicationPressure": estimate,
-                    "LastObservedPressure": last_observed,
-                    "ObservationCount": count,
-                    "EstimateSpread": spread,
-                    "EstimateState": int(w.state_of(stale, implausible, count)),
+                    "ApplicationPressure": snap.estimate,
+                    "LastObservedPressure": snap.last_observed,
+                    "ObservationCount": snap.observations,
+                    "EstimateSpread": snap.spread,
+                    "EstimateState": int(w.state_of(stale, snap.implausible, snap.observations)),
                 },
             )
             if len(self._encoded) > 4096:
@@ -374,11 +373,11 @@ class Engine:
     def counters(self) -> Counters:
         """A copy of every counter, for reports and the health log."""
         return Counters(
-            self.decoder.counters.as_dict(),
-            self.estimator.ticks,
-            self.rule.steps,
-            self.rule.late,
-            self.fit_errors,
+            decode=self.decoder.counters.as_dict(),
+            core_ticks=self.estimator.ticks,
+            rule_steps=self.rule.steps,
+            late_frames=self.rule.late,
+            fit_errors=self.fit_errors,
         )
 
     def learned_state(self) -> dict[str, dict[str, float]]:

@@ -393,8 +393,17 @@ def test_interface_names_every_key_of_the_report(tmp_path: Path) -> None:
 
     config = Config()
     events = [
-        EventResult("FL", 12.0, 11.5, 14.0, True, None, 0.41, 0.405, 1),
-        EventResult("FL", 22.0, 21.5, 24.0, False, "turning"),
+        EventResult(
+            wheel="FL",
+            t=12.0,
+            t_start=11.5,
+            t_end=14.0,
+            accepted=True,
+            pressure_bar=0.41,
+            estimate_bar=0.405,
+            rule=1,
+        ),
+        EventResult(wheel="FL", t=22.0, t_start=21.5, t_end=24.0, accepted=False, reason="turning"),
     ]
     result = ReplayResult(report={}, events=events, bad_lines=[BadLine(3, "x", "garbage")])
     report = build_report(tmp_path / "drive.log", config, Engine(config), result)

@@ -27,6 +27,7 @@ uses (``_start``, ``_finish``), so both give the same results bit for bit.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -53,8 +54,15 @@ IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
 
-#: see :meth:`WheelEstimator.snapshot`
-Snapshot = tuple[float, float | None, int, float, int]
+class Snapshot(NamedTuple):
+    """What a wheel publishes, but for staleness (:meth:`WheelEstimator.snapshot`)."""
+
+    estimate: float
+    last_observed: float | None
+    observations: int  # the filter's count ("count" is a tuple method's name)
+    spread: float
+    #: implausible observations in a row
+    implausible: int
 
 
 @dataclass
@@ -221,10 +229,15 @@ class WheelEstimator:
         return WheelState.LEARNING if count < self._min_valid else WheelState.VALID
 
     def snapshot(self) -> Snapshot:
-        """What the wheel publishes, but for staleness: (estimate, last observed, count,
-        spread, implausible observations in a row)."""
+        """What the wheel publishes, but for staleness."""
         f = self.filter
-        return f.estimate, self.last_observed, f.count, f.spread, self._implausible
+        return Snapshot(
+            estimate=f.estimate,
+            last_observed=self.last_observed,
+            observations=f.count,
+            spread=f.spread,
+            implausible=self._implausible,
+        )
 
     @property
     def observes(self) -> bool:
@@ -587,33 +600,32 @@ class WheelEstimator:
         if reason is None and dev_t is None:
             reason = "no_deviation"
         p = self._dev_p
-        if reason is None and self.pending is not None:
-            # the observation comes from the event fit once no wheel brakes (resolve)
-            self.pending.append(
-                EventResult(
-                    self.name, t, self._ev_start, t_end, True, None, p, None, self._dev_rule
-                )
+        if reason is None:
+            found = EventResult(
+                wheel=self.name,
+                t=t,
+                t_start=self._ev_start,
+                t_end=t_end,
+                accepted=True,
+                pressure_bar=p,
+                rule=self._dev_rule,
             )
-        elif reason is None:
-            self._observe(
-                EventResult(
-                    self.name, t, self._ev_start, t_end, True, None, p, None, self._dev_rule
-                ),
-                None,
-                out,
-            )
+            if self.pending is not None:
+                # the observation comes from the event fit once no wheel brakes (resolve)
+                self.pending.append(found)
+            else:
+                self._observe(found, None, out)
         else:
             out.append(
                 EventResult(
-                    self.name,
-                    t,
-                    self._ev_start,
-                    t_end,
-                    False,
-                    reason,
-                    p if dev_t is not None else None,
-                    None,
-                    self._dev_rule,
+                    wheel=self.name,
+                    t=t,
+                    t_start=self._ev_start,
+                    t_end=t_end,
+                    accepted=False,
+                    reason=reason,
+                    pressure_bar=p if dev_t is not None else None,
+                    rule=self._dev_rule,
                 )
             )
         self.in_event = False

@@ -50,7 +50,7 @@ import re
 import struct
 import sys
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -287,15 +287,15 @@ def compile_signal(
             mux.append((compile_signal(sel, message, j1939=False), frozenset(s.multiplexer_ids)))
             s = sel
     return CompiledSignal(
-        sig.name,
-        start,
-        int(sig.length),
-        bool(sig.is_signed),
-        float(sig.scale),
-        float(sig.offset),
-        float(lo),
-        float(hi),
-        nv,
+        name=sig.name,
+        start=start,
+        length=int(sig.length),
+        signed=bool(sig.is_signed),
+        scale=float(sig.scale),
+        offset=float(sig.offset),
+        minimum=float(lo),
+        maximum=float(hi),
+        no_value_from=nv,
         motorola=sig.byte_order != "little_endian",
         frame_bytes=frame_bytes,
         float_bits=float_bits,
@@ -474,41 +474,34 @@ class Role:
         return f"{self.ref} ({self.id_text})"
 
 
+@dataclass(slots=True)
 class DecodeCounters:
     """What the decoder saw: counted, never fatal."""
 
-    __slots__ = (
-        "decoded",
-        "fd_mismatch",
-        "missing_values",
-        "out_of_range",
-        "short_dlc",
-        "unknown_id",
-    )
-
-    def __init__(self) -> None:
-        self.decoded = 0
-        self.unknown_id = 0
-        self.short_dlc = 0
-        self.out_of_range = 0
-        self.missing_values = 0
-        self.fd_mismatch = 0  # a CAN FD frame of a classic message's id, or the reverse
+    decoded: int = 0
+    unknown_id: int = 0
+    short_dlc: int = 0
+    out_of_range: int = 0
+    missing_values: int = 0
+    fd_mismatch: int = 0  # a CAN FD frame of a classic message's id, or the reverse
 
     @property
     def errors(self) -> int:
         """Frames that failed to decode (for APEST_Status.DecodeErrors)."""
         return self.short_dlc + self.out_of_range + self.fd_mismatch
 
-    #: the counters in the order a row of them is kept (the bulk replay's per-tick arrays)
-    FIELDS = ("decoded", "unknown_id", "short_dlc", "out_of_range", "missing_values", "fd_mismatch")
-
     def as_dict(self) -> dict[str, int]:
-        return {k: getattr(self, k) for k in self.__slots__}
+        """The counters by name, in the order of the name (the reports list them so)."""
+        return {k: getattr(self, k) for k in sorted(COUNTER_FIELDS)}
 
     def set_all(self, row: list[int]) -> None:
-        """Set every counter from a row in :attr:`FIELDS` order."""
-        for k, v in zip(self.FIELDS, row, strict=True):
+        """Set every counter from a row in :data:`COUNTER_FIELDS` order."""
+        for k, v in zip(COUNTER_FIELDS, row, strict=True):
             setattr(self, k, v)
+
+
+#: the counters in the order a row of them is kept (the bulk replay's per-tick arrays)
+COUNTER_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(DecodeCounters))
 
 
 def _unit_of(
@@ -578,16 +571,16 @@ class InputDecoder:
             self.input_message[name] = msg_name
             ext = bool(msg.is_extended_frame)
             self.roles[name] = Role(
-                name,
-                key,
-                ref,
-                msg_name,
-                msg.frame_id,
-                ext,
-                unit,
-                dbc_unit,
-                f.path,
-                j1939,
+                store_name=name,
+                key=key,
+                ref=ref,
+                message=msg_name,
+                frame_id=msg.frame_id,
+                extended=ext,
+                unit=unit,
+                dbc_unit=dbc_unit,
+                dbc=f.path,
+                j1939=j1939,
                 by_pgn=self.match_pgn and ext,
             )
             if msg_name in f.quirks and msg_name not in f.warned:
@@ -818,6 +811,7 @@ class OutputEncoder:
 
 
 __all__ = [
+    "COUNTER_FIELDS",
     "EFF_FLAG",
     "CompiledSignal",
     "DbcFile",

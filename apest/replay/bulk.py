@@ -51,7 +51,7 @@ from apest.engine import Engine
 from apest.io.atomic import AtomicOutput, is_stdio
 from apest.io.bulkcandump import CHUNK_BYTES, Chunk, iter_chunks
 from apest.io.bulkdecode import MessageIndex, decode_message, selected, supported
-from apest.io.codec import DecodeCounters
+from apest.io.codec import COUNTER_FIELDS
 from apest.io.frames import Frame
 from apest.io.logformats import BadLine, detect_format, iter_log
 from apest.io.logformats.textio import decompressed_size
@@ -60,7 +60,8 @@ from apest.replay.report import MAX_BAD_LINES_KEPT, ReplayResult, finish_result
 from apest.replay.streaming import log_file, replay_log, replay_with_engine
 from apest.replay.ticks import TickSink
 
-_COUNTERS = DecodeCounters.FIELDS
+#: the columns of the decoder's counters in the per-tick arrays, by counter
+_COL = {name: k for k, name in enumerate(COUNTER_FIELDS)}
 
 
 class _Filler:
@@ -74,7 +75,7 @@ class _Filler:
         n = engine.input_width
         self.values = np.full(n, np.nan)  # the store after the frames so far
         self.times = np.full(n, -np.inf)
-        self.counters = np.zeros(len(_COUNTERS), dtype=np.int64)
+        self.counters = np.zeros(len(COUNTER_FIELDS), dtype=np.int64)
         self.seen = [0] * len(self.messages)
         self.lengths = np.array([d.length for d in self.messages] + [0], dtype=np.int64)
         self.is_fd = np.array([d.fd for d in self.messages] + [False], dtype=np.bool_)
@@ -131,15 +132,21 @@ class _Filler:
         n = len(chunk)
         msg, skip, _anchor, mismatch = kinds
         short = skip & ~mismatch
-        flags = np.zeros((n, len(_COUNTERS)), dtype=np.int64) if per_tick_counters else None
-        totals = np.zeros(len(_COUNTERS), dtype=np.int64)
-        totals[1] = np.count_nonzero(msg < 0)
-        totals[2] = np.count_nonzero(short)
-        totals[5] = np.count_nonzero(mismatch)
+        flags = np.zeros((n, len(COUNTER_FIELDS)), dtype=np.int64) if per_tick_counters else None
+        totals = np.zeros(len(COUNTER_FIELDS), dtype=np.int64)
+        unknown, decoded, oor_col = _COL["unknown_id"], _COL["decoded"], _COL["out_of_range"]
+        short_col, fd_col, missing_col = (
+            _COL["short_dlc"],
+            _COL["fd_mismatch"],
+            _COL["missing_values"],
+        )
+        totals[unknown] = np.count_nonzero(msg < 0)
+        totals[short_col] = np.count_nonzero(short)
+        totals[fd_col] = np.count_nonzero(mismatch)
         if flags is not None:
-            flags[:, 1] = msg < 0
-            flags[:, 2] = short
-            flags[:, 5] = mismatch
+            flags[:, unknown] = msg < 0
+            flags[:, short_col] = short
+            flags[:, fd_col] = mismatch
         b = np.asarray(bounds, dtype=np.int64)
         width = len(self.values)
         vals = np.empty((width, len(b)))
@@ -185,11 +192,13 @@ class _Filler:
                 self.values[col] = v[-1]
                 self.times[col] = tt[-1]
             n_oor = int(np.count_nonzero(oor_any))
-            totals += (len(rows) - n_oor, 0, 0, n_oor, int(missing.sum()), 0)
+            totals[decoded] += len(rows) - n_oor
+            totals[oor_col] += n_oor
+            totals[missing_col] += int(missing.sum())
             if flags is not None:
-                flags[rows, 0] = ~oor_any
-                flags[rows, 3] = oor_any
-                flags[rows, 4] = missing
+                flags[rows, decoded] = ~oor_any
+                flags[rows, oor_col] = oor_any
+                flags[rows, missing_col] = missing
             self.seen[m] += len(rows)
         if self.resampled is not None:
             assert ticks is not None
@@ -210,7 +219,7 @@ class _Filler:
             times[held] = self.times[held, None]
         per_tick = None
         if flags is not None:
-            cum = np.empty((n + 1, len(_COUNTERS)), dtype=np.int64)
+            cum = np.empty((n + 1, len(COUNTER_FIELDS)), dtype=np.int64)
             cum[0] = self.counters
             np.cumsum(flags, axis=0, out=cum[1:])
             cum[1:] += self.counters
@@ -327,7 +336,7 @@ def replay_with(
     t0 = time.perf_counter()
     ticks0 = engine.core_ticks
     set_inputs, set_counters = engine.set_inputs, engine.set_decode_counts
-    width, n_counters = engine.input_width, len(_COUNTERS)
+    width, n_counters = engine.input_width, len(COUNTER_FIELDS)
     # blocks of ticks at once (Estimator.tick_many), where the core supports it
     bulk = engine.bulk_ok
 
