@@ -119,10 +119,10 @@ class Rig:
         self.values.update(values)
         now = dict(self.values, **(temp or {}))
         t = self.t(self.k)
-        idx = self.store.index
+        idx, values, times = self.store.index, self.store.values, self.store.times
         for name, value in now.items():
             if name not in self.frozen:
-                self.store.set(idx[name], value, t)
+                values[idx[name]], times[idx[name]] = value, t
         out = self.est.tick(t)
         self.events.extend(out)
         self.k += 1

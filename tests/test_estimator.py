@@ -7,6 +7,7 @@ only until then, a hard gate for the whole event.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -17,7 +18,7 @@ from hypothesis import strategies as st
 from apest.core.estimator import Estimator
 from apest.core.event import REJECT_REASONS, WheelState
 from apest.core.inputs import VEHICLE_INPUTS
-from apest.core.params import WheelSpec
+from apest.core.params import EstimatorParams, WheelSpec
 
 BEFORE_DEV = 3  # event tick i before the point of deviation
 AFTER_DEV = 25  # event tick i after it (the event is still on)
@@ -303,16 +304,12 @@ def test_estimate_stays_between_initial_and_observations(brakes: list[dict]) -> 
         assert e.t_start <= e.t <= e.t_end
 
 
-def test_signal_store_missing_and_stale() -> None:
-    from apest.core.inputs import wheel_inputs
-    from apest.core.signals import SignalStore
-
-    s = SignalStore(["a", *wheel_inputs("FL")])
-    assert s.names == ("a", "speed_FL", "pressure_FL")
-    assert not s.fresh(0, now=0.0, max_age=1e9)  # never received
-    s.set(1, 42.0, t=10.0)
-    assert s.fresh(1, now=10.1, max_age=0.1)  # exactly max_age old: still fresh
-    assert not s.fresh(1, now=10.2, max_age=0.1)
-    s.set(1, math.nan, t=10.2)
-    assert not s.fresh(1, now=10.2, max_age=0.1)  # missing
-    assert s.updates == 2
+def test_an_input_is_fresh_up_to_and_including_its_max_age() -> None:
+    est = Estimator(dataclasses.replace(EstimatorParams(), stale_after_s=0.125), ["abs_active"])
+    s, i = est.store, est.store.index["abs_active"]
+    assert est._input_problem(i, 0.0) == "missing_inputs"  # never received
+    s.values[i], s.times[i] = 0.0, 1.0
+    assert est._input_problem(i, 1.125) is None  # exactly max_age old: still fresh
+    assert est._input_problem(i, 1.25) == "stale_inputs"
+    s.values[i], s.times[i] = math.nan, 1.25
+    assert est._input_problem(i, 1.25) == "missing_inputs"

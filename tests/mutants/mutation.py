@@ -46,7 +46,6 @@ TESTS: dict[str, list[str]] = {
     "delay": ["tests/test_delay.py", "tests/test_bulk_components.py"],
     "signals": ["tests/test_signals.py", "tests/test_estimator.py"],
     "history": ["tests/test_history.py", "tests/test_estimator.py", "tests/test_fit_error.py"],
-    "glr": ["tests/test_glr.py"],
     "cusum": ["tests/test_cusum.py"],
     "lag": ["tests/test_lag.py"],
     "observer": ["tests/test_observer.py"],

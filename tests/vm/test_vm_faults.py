@@ -85,20 +85,13 @@ save_interval_s = {SAVE_INTERVAL_S:g}
 pytestmark = [pytest.mark.vm, pytest.mark.usefixtures("vm_ready")]
 
 
-def core_handles_fit_errors() -> bool:
-    """Whether the core drops an event whose fit raised (reason ``fit_error``): until
-    it does, an injected fit fault ends the process, so the row is not run."""
-    return "fit_error" in (REPO / "apest" / "core" / "estimator.py").read_text()
-
-
 def selected_rows() -> list[str]:
     """ROWS, or the ones named in APEST_VM_FAULT_ROWS (comma separated; while working on
     one row: the others' tests then fail as not run)."""
     wanted = [r for r in os.environ.get("APEST_VM_FAULT_ROWS", "").split(",") if r]
     unknown = set(wanted) - set(ROWS)
     assert not unknown, f"APEST_VM_FAULT_ROWS: no such rows {sorted(unknown)} (have {ROWS})"
-    rows = [r for r in ROWS if r in wanted] if wanted else list(ROWS)
-    return [r for r in rows if r != "fit_error" or core_handles_fit_errors()]
+    return [r for r in ROWS if r in wanted] if wanted else list(ROWS)
 
 
 # --------------------------------------------------------------------------- host side
@@ -654,8 +647,6 @@ def test_second_apest_on_the_same_bus(faults: FaultRun) -> None:
 
 
 def test_exception_in_a_fit(faults: FaultRun) -> None:
-    if not core_handles_fit_errors():
-        pytest.skip("the core's fit_error handling is not built yet (apest/core/estimator.py)")
     row = faults.row("fit_error")
     row.check_ran()
     same_process(row)
