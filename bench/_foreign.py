@@ -1,4 +1,4 @@
-"""Shared by the benchmarks: a simulated drive on foreign buses (issue 18).
+"""Shared by the benchmarks: a simulated drive on foreign buses.
 
 :func:`coach` re-encodes a log in apest's layout onto the coach's buses
 (tests/foreign_layout.py: two DBCs, 11-bit ids, Motorola wheel speeds at 50 Hz,

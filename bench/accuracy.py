@@ -4,10 +4,11 @@ Every scenario of the matrix is simulated with seeds 1..N (``apest.sim``), each 
 replayed with the ``thesis`` and the ``default`` profile (the fast replay that
 ``apest replay`` uses, or ``--replay stream``), and the reports scored against the
 truth (``apest.sim.score``). Prints one markdown table per scenario, the default
-profile's observations beside its estimates (issue 25), and the issue-17 and issue-25
-targets. A replay that raises is counted (it would not have exited 0) and named, and the
-benchmark goes on. ``--holdout`` simulates trucks no test has seen (``apest simulate
---holdout``). A line per finished run (a bar on a terminal) shows the progress.
+profile's observations beside its estimates, and the two sets of targets (named by
+the issues that set them). A replay that raises is counted (it would not have exited
+0) and named, and the benchmark goes on. ``--holdout`` simulates trucks no test has
+seen (``apest simulate --holdout``). A line per finished run (a bar on a terminal)
+shows the progress.
 
 ``--out`` (by default docs/accuracy.md for the whole matrix and for ``--holdout``; for
 any other run, none: its tables go to stdout only) regenerates only its own section
@@ -103,7 +104,7 @@ SLOW_BAR_PER_S, FAST_BAR_PER_S, RATE_GAP_BAR = 3.0, 6.0, 0.005
 #: scenarios whose brakes do not change (drifting_brake's does; no_braking has none)
 NOT_STEADY = ("drifting_brake", "no_braking")
 
-#: issue 6's components, each added to the thesis method on its own (TOML overlays)
+#: the selectable components, each added to the thesis method on its own (TOML overlays)
 COMPONENTS: dict[str, str] = {
     "thesis + observer": "[estimator.derivative]\nmethod = 'observer'\n",
     "thesis + cusum": "[estimator.detector]\nmethod = 'cusum'\n",
@@ -113,7 +114,7 @@ COMPONENTS: dict[str, str] = {
         "initial_spread_bar = 0.15\n"
     ),
 }
-#: issue 18: the same drive re-encoded onto a foreign bus (bench/_foreign.py's coach:
+#: the same drive re-encoded onto a foreign bus (bench/_foreign.py's coach:
 #: 11-bit ids, Motorola 50 Hz speeds, multiplexed kPa pressures, value-table flags,
 #: unrelated traffic), replayed with the default profile and scored like the drive
 FOREIGN = "default, coach bus"

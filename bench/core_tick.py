@@ -1,4 +1,4 @@
-"""Core cost per 100 Hz tick for 4 wheels (issue 2 target: <= 50 us median).
+"""Core cost per 100 Hz tick for 4 wheels (target: <= 50 us median).
 
 Decodes a synthetic drive into the signal store once per sample, then times only
 ``Estimator.tick`` with perf_counter_ns, for both profiles. Prints figures; asserts

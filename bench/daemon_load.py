@@ -26,7 +26,7 @@ recorder thread watches the bus. Figures:
 ``--vm`` runs ``apest run`` in the QEMU guest on a real vcan instead (bench/_vm_load.py),
 then this in-process run on the host for ``--host-duration``.
 
-Targets (issue 19): CPU <= 1 % of one core over 10 min, RSS <= 60 MB and flat, tick
+Targets: CPU <= 1 % of one core over 10 min, RSS <= 60 MB and flat, tick
 p99 <= 1 ms, latency p99 <= 5 ms, no overrun. Prints figures; asserts nothing.
 """
 

@@ -1,4 +1,4 @@
-"""Which recursive filter (issue 25): candidates replayed over the same observations.
+"""Which recursive filter: candidates replayed over the same observations.
 
 Each scenario is simulated with seeds 1..N and replayed once with the default
 profile; the (observation, variance) pairs every wheel's filter receives are
@@ -6,7 +6,7 @@ recorded (by wrapping ``WheelEstimator._observe`` in the worker: the observation
 do not depend on the filter but for the fit's starting point). Each candidate filter
 then runs over the recorded sequences alone, in milliseconds:
 
-- ``variance q=0.002``: issue 17's variance-aware filter, a random walk of 0.002 bar
+- ``variance q=0.002``: the variance-aware filter, a random walk of 0.002 bar
   per event (``filter.kind = "variance"``);
 - ``variance q=0``: the same without process noise, the precision-weighted mean of
   all observations (it cannot follow a drift);

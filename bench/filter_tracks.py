@@ -2,7 +2,7 @@
 
 Simulates one ``drifting_brake`` truck (an hour; one wheel's application pressure
 drifts by about 0.1 bar, the others stay) and replays it twice with the default
-profile: as it is (``filter.kind = "change"``) and with issue 17's variance-aware
+profile: as it is (``filter.kind = "change"``) and with the variance-aware
 filter (``kind = "variance"``, 0.002 bar of process noise per event). Prints, per
 wheel, the final estimate's error, the error of the mean of the wheel's own
 observations and the error of the estimate in force over the last third, and
@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
 
-#: the filters compared: the default profile, and the same with issue 17's filter
+#: the filters compared: the default profile, and the same with the variance-aware filter
 FILTERS = {
     "change-aware (default)": "",
     "variance-aware (issue 17)": (

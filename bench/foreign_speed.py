@@ -1,4 +1,4 @@
-"""Replay speed of one drive in three layouts: apest's, J1939's and a foreign bus (issue 18).
+"""Replay speed of one drive in three layouts: apest's, J1939's and a foreign bus.
 
 One simulated drive (``apest simulate``, ``--minutes`` long) is written in apest's
 layout, translated to J1939 (the preset's messages at their J1939 rates) and

@@ -1,4 +1,4 @@
-"""Wheel speeds at 20-100 Hz: held or interpolated onto the 100 Hz tick (issue 18).
+"""Wheel speeds at 20-100 Hz: held or interpolated onto the 100 Hz tick.
 
 Each simulated drive (``apest simulate``, 100 Hz speeds) is replayed as it is and
 with only every 2nd or 5th wheel-speed frame (50 Hz, 20 Hz), each with

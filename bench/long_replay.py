@@ -1,4 +1,4 @@
-"""RSS over a long drive (issue 19): one engine streams a simulated 24 h, as the daemon runs.
+"""RSS over a long drive: one engine streams a simulated 24 h, as the daemon runs.
 
 One hour is simulated once (``apest simulate``'s scenario, cached under out/bench);
 the log is then read frame by frame (never held in memory) and fed to one

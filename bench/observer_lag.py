@@ -1,4 +1,4 @@
-"""Lag and noise of the acceleration observer against the causal h = 50 difference (issue 6).
+"""Lag and noise of the acceleration observer against the causal h = 50 difference.
 
 A synthetic wheel speed at 100 Hz: constant deceleration ``--a0`` for ``--pre`` s,
 then a jerk-limited onset (a linear ramp of the acceleration by ``--delta`` m/s^2

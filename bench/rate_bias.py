@@ -1,9 +1,10 @@
-"""The observation's error against the application's rate, before and after issue 25.
+"""The observation's error against the application's rate: the default onset and a delay-only one.
 
 Simulates ``--scenario`` (default ``realistic_chain``: ramps of 1-10 bar/s through
 every sensor and brake effect) with seeds 1..N and replays each log with the
-default profile and with issue 17's onset settings (the whole learned lag a delay of
-the pressure, 15 ms of it held back, the window cut at ``p_hi_bar``). Every accepted
+default profile and with delay-only onset settings (the whole learned lag a delay of
+the pressure, 15 ms of it held back, the window cut at ``p_hi_bar``; labelled
+"issue 17" in the output, the settings the default profile replaced). Every accepted
 observation in a brake event is scored against the truth at its time and binned by
 its event's application rate (the driver's ramp). Prints, per setting and bin, the
 mean observation error with its standard error over the events (an event's wheels
@@ -39,7 +40,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
 
-#: issue 17's onset settings, over the default profile (the "before")
+#: the delay-only onset settings, over the default profile (what the force-lag model
+#: is measured against)
 BEFORE = "[estimator.onset]\nlag_model = 'delay'\nmin_window_s = 0.0\nlag_dead_zone_s = 0.015\n"
 SETTINGS = {"issue 17": BEFORE, "default": ""}
 #: the bins of the application rate (bar/s), and what counts as slow and as fast

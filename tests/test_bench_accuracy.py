@@ -1,5 +1,5 @@
-"""bench/accuracy.py regenerates only its own section of its output and shows progress
-(issue 24, item 7); its figures are not asserted (they are the benchmark's, not a test's)."""
+"""bench/accuracy.py regenerates only its own section of its output and shows progress;
+its figures are not asserted (they are the benchmark's, not a test's)."""
 
 from __future__ import annotations
 

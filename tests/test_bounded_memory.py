@@ -1,4 +1,4 @@
-"""Memory over a long drive (issue 19): no buffer of the engine grows with the drive's length.
+"""Memory over a long drive: no buffer of the engine grows with the drive's length.
 
 A short drive is fed again and again through one :class:`~apest.engine.Engine`, as the
 daemon and the streaming replay feed it (frames in log order, the replay's 10 ms

@@ -1,4 +1,4 @@
-"""The change-aware filter (issue 25): it averages a steady brake, tracks a changing one."""
+"""The change-aware filter: it averages a steady brake, tracks a changing one."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Every command against the mistakes a new user makes (issue 24), run as the user runs it.
+"""Every command against the mistakes a new user makes, run as the user runs it.
 
 Each case is a subprocess of ``python -m apest`` in one workspace made once for the
 module: a small simulated drive, its truth and its report, links to the drive (a

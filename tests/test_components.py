@@ -1,4 +1,4 @@
-"""The selectable components of issue 6 are wired: observer, CUSUM, event fit, filter kind."""
+"""The selectable components are wired: observer, CUSUM, event fit, filter kind."""
 
 from __future__ import annotations
 

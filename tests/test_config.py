@@ -55,7 +55,7 @@ def test_default_profile_values() -> None:
 
 
 def test_default_profile_averages_and_models_the_force_lag() -> None:
-    # issue 25: the change-aware filter, the force's lag and a window of at least 0.8 s
+    # the change-aware filter, the force's lag and a window of at least 0.8 s
     e = load_config(profile="default").estimator
     assert (e.filter.kind, e.filter.process_noise_bar) == ("change", 0.003)
     assert (e.filter.change_threshold, e.filter.steady_threshold) == (6.0, 3.0)
@@ -387,7 +387,7 @@ def test_estimator_params_defaults_match_the_default_profile_where_documented() 
     assert EstimatorParams().weco.rules == DEFAULT.weco.rules
 
 
-# -- any vehicle's bus (issue 18) -----------------------------------------------------
+# -- any vehicle's bus ----------------------------------------------------------------
 
 
 def test_dbc_may_be_one_file_a_list_or_the_builtin(tmp_path: Path) -> None:

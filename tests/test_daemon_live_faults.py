@@ -1,4 +1,4 @@
-"""The daemon's answers to what a live bus does (issue 20), in process on the virtual bus.
+"""The daemon's answers to what a live bus does, in process on the virtual bus.
 
 The same faults on a real kernel socket under systemd are tests/vm/test_vm_faults.py;
 these check the daemon's side of each quickly: another sender on apest's output

@@ -1,6 +1,6 @@
 """A fault in one event's fit drops that event as ``fit_error``; everything goes on.
 
-Issue 17 part 1, defence in depth: the event fit is meant never to raise (the
+Defence in depth: the event fit is meant never to raise (the
 property tests of test_never_crash.py), but if it does, the estimator drops that
 event, with the exception and its traceback as data, and fits the next ones. The
 replay reports it as a rejected event with reason ``fit_error`` (and the
@@ -31,8 +31,8 @@ STATUS_ID = 0x18FF2F80
 
 
 class Faulty:
-    """The fit, but its ``n``-th call raises: after its first step (``mid_fit``, where
-    issue 17's crash was) or at once (``at_call``)."""
+    """The fit, but its ``n``-th call raises: after its first step (``mid_fit``, where a
+    bug in the fit's arithmetic raises) or at once (``at_call``)."""
 
     def __init__(self, n: int, where: str) -> None:
         self.n, self.where, self.calls = n, where, 0

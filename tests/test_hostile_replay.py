@@ -123,7 +123,7 @@ def test_a_log_of_only_unrelated_traffic(tmp_path: Path) -> None:
         for i in range(3000)
     ]
     code, report, err = _replay(_write(tmp_path, "other.log", lines), tmp_path / "other.json")
-    # no wheel-speed frame at all: the config does not fit the log (issue 18): exit 2
+    # no wheel-speed frame at all: the config does not fit the log: exit 2
     assert code == 2, err
     assert err.count("\n") == 1 and "FL speed: " in err and "no frames in 3 000" in err
     assert report["frames"] == 3000

@@ -332,7 +332,7 @@ def test_j1939_drive_from_a_gzipped_asc_file(drive: dict[str, Any]) -> None:
     }
 
 
-# -- which DBCs the J1939 codes apply to (issue 18) -------------------------------------
+# -- which DBCs the J1939 codes apply to ------------------------------------------------
 
 
 def test_a_copy_of_the_j1939_dbc_keeps_the_j1939_codes(tmp_path: Path) -> None:

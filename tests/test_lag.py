@@ -154,7 +154,7 @@ def _theta(
 
 
 def test_a_force_lag_read_as_one_reads_every_rate_alike() -> None:
-    """Issue 25: a first-order lag of the force taken as a delay of the pressure is right
+    """A first-order lag of the force taken as a delay of the pressure is right
     on a slow ramp's asymptote, but not at the knee, and a fast application is mostly
     knee. Taken as what it is, the lag is gone at every rate: the fit reads what it
     reads of the same brake without it."""

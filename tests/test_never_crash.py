@@ -1,6 +1,6 @@
 """Never crash, by construction: generated drives through the estimator and both replays.
 
-Issue 17 part 1. Hypothesis builds drives from segments of coasting and braking:
+Hypothesis builds drives from segments of coasting and braking:
 events of one sample to longer than the fit's history (``onset.buffer_s``), every
 wheel braked or one, pressure that never returns to zero, speeds at zero, crawling
 or beyond the DBC's range, and on top of them the disturbances of a real bus: NaN

@@ -244,10 +244,10 @@ def test_a_short_window_is_rejected() -> None:
 
 @pytest.mark.parametrize("steps", [1, 2, 4, 8, 12])
 def test_a_pressure_that_jumps_past_p_hi_is_fitted_without_crashing(steps: int) -> None:
-    """Issue 17's crash: a pressure that rises from zero past p_hi within a few blocks
-    (a fast apply, a lagged sensor catching up) leaves fewer blocks above zero than
-    the body coordinates plus one; the old scratch buffer was sized for the hinges
-    and overflowed there (ValueError: operands could not be broadcast)."""
+    """A pressure that rises from zero past p_hi within a few blocks (a fast apply, a
+    lagged sensor catching up) leaves fewer blocks above zero than the body
+    coordinates plus one: a scratch buffer sized for the hinges would overflow there
+    (ValueError: operands could not be broadcast)."""
     params = OnsetParams(method="fit")
     ev = _event(seed=7)
     p = np.zeros_like(ev["p"])
@@ -387,7 +387,7 @@ def test_the_fast_fit_is_the_slow_reference(ev: tuple[tuple[Any, ...], dict[str,
         assert f.variance == pytest.approx(var, rel=_variance_tolerance(fine, ss, ss_min, err))
 
 
-# -- issue 25: the force's lag (F9) and the window of a fast application ------------------
+# -- the force's lag (F9) and the window of a fast application ----------------------------
 
 
 @settings(max_examples=100, deadline=None)

@@ -1,4 +1,4 @@
-"""The realistic chain of the simulator (issue 17): each effect does what its doc says."""
+"""The realistic chain of the simulator: each effect does what its doc says."""
 
 from __future__ import annotations
 

@@ -183,11 +183,11 @@ def test_cli_rejects_unknown_scenario(tmp_path: Path) -> None:
         args.func(args)
 
 
-#: sha256 (first 16 hex digits) of the 60 s log and truth of seed 1 of each scenario that
-#: existed before the realistic chain (issue 17), made by the code of commit 3d240ac: the
-#: chain must leave them byte for byte as they were. road_realistic's truth alone changed
-#: on purpose: its one-sided knee's application pressure is now its asymptote's intercept
-#: (p_a + knee / 2, issue 17's definition; test_one_sided_knee_truth_is_the_asymptote)
+#: sha256 (first 16 hex digits) of the 60 s log and truth of seed 1 of each scenario
+#: older than the realistic chain, made by the code of commit 3d240ac: the chain must
+#: leave them byte for byte as they were. road_realistic's truth differs on purpose: its
+#: one-sided knee's application pressure is its asymptote's intercept (p_a + knee / 2,
+#: the definition test_one_sided_knee_truth_is_the_asymptote checks)
 BEFORE_THE_CHAIN = {
     "all_wheels_flat": ("0b15ca4eaeab756b", "5a10f85e9ebcb446"),
     "coarse_pressure": ("47bf03d5b59ccbbc", "eba2862e0a75862d"),

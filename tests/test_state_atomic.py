@@ -1,5 +1,5 @@
 """A state save is atomic: a save that fails part-way leaves the old file whole, and a
-reader never sees a partial file (apest/daemon/state.py, issue 26 case 1).
+reader never sees a partial file (apest/daemon/state.py).
 
 The checks do not assume how :meth:`StateFile.save` writes: every file it opens for
 writing (``open``, ``io.open``, ``os.fdopen``, ``os.write``) is wrapped, so that

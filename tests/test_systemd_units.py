@@ -103,7 +103,7 @@ def test_security_exposure_is_low(tmp_path: Path) -> None:
     res = run_analyze("security", "--offline=yes", "--no-pager", str(unit_copy(tmp_path)))
     m = re.search(r"Overall exposure level for apest\.service: ([0-9.]+)", res.stdout)
     assert m is not None, f"no exposure level for the unit: {res.stdout[-300:]} {res.stderr[-300:]}"
-    # 1.2 when the unit was written (issue 20): the fault handling added nothing to it
+    # the unit's measured exposure: a change that loosens its sandboxing fails here
     assert float(m.group(1)) <= 1.2, res.stdout
 
 

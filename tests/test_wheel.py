@@ -251,7 +251,7 @@ def test_change_filter_state_round_trip_and_an_older_state() -> None:
     fresh = Rig(params)
     fresh.est.restore(state)
     assert fresh.est.state_dict() == state
-    # a state file written before issue 25 (the variance filter's keys only) restores
+    # a state file with the variance filter's keys only (an older apest's) restores
     older = {k: v for k, v in saved.items() if k in ("estimate", "count", "var", "implausible")}
     again = Rig(params)
     again.est.restore({"FL": older})

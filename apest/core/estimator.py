@@ -501,7 +501,8 @@ def _guarded(start: Callable[[], _Job], n_wheels: int) -> _Job:
     """The steps of the fit ``start()`` begins, with an unexpected exception turned into
     its result: every wheel's fit fails with ``why = "error"`` and the exception's text
     and traceback as ``detail``, so its events are dropped (``fit_error``) and the
-    estimator goes on. Defence in depth: the fit is meant never to raise (issue 17).
+    estimator goes on. Defence in depth: the fit is meant never to raise, and one that
+    does must cost one event, not the daemon (tests/test_fit_error.py).
     The traceback starts here, the frame that caught it, so the ticks one by one and
     :meth:`Estimator.tick_many` give the same text."""
     try:

@@ -51,9 +51,9 @@ FloatArray = npt.NDArray[np.float64]
 #: this fraction of what the column explains ...
 RIDGE = 1e-14
 #: ... and by this much, so that a column that is zero (a hinge that never opens)
-#: keeps them solvable, with gain 0. An absolute ridge alone (1e-12, until issue 17)
-#: biased the small columns of a hinge that opens at the end of the window: 7 % of
-#: the square norm of a brake share of 1.4e-11, enough to flip a verdict
+#: keeps them solvable, with gain 0. The floor is tiny because an absolute ridge as
+#: large as 1e-12 biases the small columns of a hinge that opens at the end of the
+#: window: 7 % of the square norm of a brake share of 1.4e-11, enough to flip a verdict
 RIDGE_FLOOR = 1e-150
 
 

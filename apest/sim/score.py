@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 TOLERANCE_BAR = 0.05
-#: the tighter tolerance of ``WheelScore.events_to_fine`` (issue 25)
+#: the tighter tolerance of ``WheelScore.events_to_fine``
 FINE_TOLERANCE_BAR = 0.02
 #: an observation this close after an event's end still belongs to it (s)
 EVENT_SLACK_S = 0.5

@@ -36,8 +36,8 @@ COPY_SKIP = {".git", ".venv", ".tools", "out", "mutants", "__pycache__", ".mypy_
              ".ruff_cache", ".pytest_cache", ".hypothesis"}  # fmt: skip
 
 #: per core module, the tests that exercise it (mutmut runs only those that reach the
-#: mutated function, out of these). Ordered: the modules that other work is changing
-#: (issue 25: the filter and the event fit) come last. event.py and params.py hold
+#: mutated function, out of these). Ordered: the filter and the event fit, the modules
+#: that change most often, come last. event.py and params.py hold
 #: dataclasses only: mutmut mutates functions, and finds nothing to change there.
 TESTS: dict[str, list[str]] = {
     "weco": ["tests/test_weco.py", "tests/test_bulk_components.py"],

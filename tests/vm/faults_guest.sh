@@ -1,4 +1,4 @@
-# The fault rows of issue 20 on a real vcan under systemd (tests/vm/test_vm_faults.py).
+# The fault rows on a real vcan under systemd (tests/vm/test_vm_faults.py).
 #
 # One systemd boot runs every row in turn against the installed apest.service. Each row
 # is a function row_NAME run in a subshell with `set -e`; its files go to $out/NAME/,

@@ -1,4 +1,4 @@
-"""What a truck's bus does to apest, on a real SocketCAN bus under systemd (issue 20).
+"""What a truck's bus does to apest, on a real SocketCAN bus under systemd.
 
 One systemd boot (the fixture ``faults``) installs systemd/apest.service as in
 test_vm_daemon.py's scenario 2, seeds its state directory (a tiny tmpfs of its own)
