@@ -38,3 +38,20 @@ def configure(*, json: bool | None = None, level: str = "info") -> None:
 
 def get_logger(**context: Any) -> Any:
     return structlog.get_logger(**context)
+
+
+def warning(event: str, **kw: Any) -> None:
+    """A warning event: structlog's once :func:`configure` ran, else one readable line on
+    stderr (a library call, or a command before it set the log up, still shows it)."""
+    if structlog.is_configured():
+        structlog.get_logger().warning(event, **kw)
+    else:
+        pairs = " ".join(f"{k}={v!r}" if isinstance(v, str) and " " in v else f"{k}={v}"
+                         for k, v in kw.items())  # fmt: skip
+        print(f"apest: warning: {event} {pairs}", file=sys.stderr)
+
+
+def debug(event: str, **kw: Any) -> None:
+    """A debug event (nothing when nobody configured structlog: a debug line is opt-in)."""
+    if structlog.is_configured():
+        structlog.get_logger().debug(event, **kw)

@@ -1,4 +1,5 @@
-"""Plain-text tables for the terminal: the one renderer every command's table goes through.
+"""Plain-text tables for the terminal: the one renderer every command's table goes through,
+and the one way a count is written (:func:`group_digits`).
 
 The first row is the header; a line of dashes under each column follows it;
 columns are two spaces apart, left-aligned unless named in ``right``, and no line
@@ -34,3 +35,12 @@ def table(rows: Sequence[Sequence[str]], right: Collection[int] = ()) -> str:
     lines = [line(r) for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+def group_digits(n: int) -> str:
+    """``55 314``: thousands apart by a space, as the reports and the tables write them.
+
+    >>> group_digits(1234567)
+    '1 234 567'
+    """
+    return f"{n:,}".replace(",", " ")

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from apest.cli import main
-from apest.io.codec import group_digits
+from apest.text import group_digits
 
 
 @pytest.fixture(scope="module")

@@ -153,7 +153,8 @@ def _shown(path: Any) -> str:
 def report(decoder: Any, ins: Inspection, config: Any, log: str) -> tuple[str, list[str]]:
     """The table for the terminal, and the one-line problems (missing roles first)."""
     from apest.core.inputs import InputName
-    from apest.io.codec import format_id, group_digits
+    from apest.io.codec import format_id
+    from apest.text import group_digits
     from apest.text import table as text_table
 
     span = ins.t_last - ins.t_first if ins.frames else 0.0

@@ -78,10 +78,10 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from apest.config import ConfigError, load_config, with_lock_offset
     from apest.io.atomic import AtomicOutput, Output, check_outputs, is_stdio
-    from apest.io.codec import group_digits, no_speed_frames
     from apest.replay.bulk import fast_replay_log
-    from apest.replay.report import nothing_read, summary_table
+    from apest.replay.report import no_speed_frames, nothing_read, summary_table
     from apest.replay.streaming import StrictError, replay_log
+    from apest.text import group_digits
 
     try:
         config = load_config(args.config, profile=args.profile)

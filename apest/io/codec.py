@@ -48,12 +48,12 @@ import functools
 import math
 import re
 import struct
-import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from apest import logsetup
 from apest.config import BUILTIN_DBC, Config, ConfigError, unit_factor
 from apest.core.inputs import InputName
 
@@ -330,26 +330,6 @@ class DbcFile:
         return self.declares_j1939 or self.all_extended
 
 
-def _warn(event: str, **kw: Any) -> None:
-    """A structlog warning; on stderr, readable, when nobody configured structlog."""
-    import structlog
-
-    if structlog.is_configured():
-        structlog.get_logger().warning(event, **kw)
-    else:
-        pairs = " ".join(f"{k}={v!r}" if isinstance(v, str) and " " in v else f"{k}={v}"
-                         for k, v in kw.items())  # fmt: skip
-        print(f"apest: warning: {event} {pairs}", file=sys.stderr)
-
-
-def _debug(event: str, **kw: Any) -> None:
-    """A structlog debug event (nothing when nobody configured structlog)."""
-    import structlog
-
-    if structlog.is_configured():
-        structlog.get_logger().debug(event, **kw)
-
-
 @functools.lru_cache(maxsize=32)
 def _load(path: str, _mtime_ns: int, _size: int) -> DbcFile:
     import cantools
@@ -585,12 +565,14 @@ class InputDecoder:
             )
             if msg_name in f.quirks and msg_name not in f.warned:
                 f.warned.add(msg_name)
-                _warn("dbc_quirk", dbc=str(f.path), message=msg_name, problem=f.quirks[msg_name])
+                logsetup.warning(
+                    "dbc_quirk", dbc=str(f.path), message=msg_name, problem=f.quirks[msg_name]
+                )
         for f in files:  # quirks of messages apest does not read matter less: debug only
             others = sorted(set(f.quirks) - f.warned - {"*"})
             if others and "*" not in f.warned:
                 f.warned.add("*")
-                _debug("dbc_quirks_in_unused_messages", dbc=str(f.path), messages=others)
+                logsetup.debug("dbc_quirks_in_unused_messages", dbc=str(f.path), messages=others)
         self._ext: dict[int, MessageDecoder] = {}  # by id, or by PGN when matching PGNs
         self._std: dict[int, MessageDecoder] = {}
         self.input_ids: list[int] = []
@@ -741,26 +723,6 @@ class InputDecoder:
         }
 
 
-def no_speed_frames(report: Mapping[str, Any]) -> str | None:
-    """One line if a replay saw no wheel-speed frame at all (the log and the config do not
-    match), naming the first wheel's speed as ``apest inspect`` does; else None."""
-    speeds = [(k, v) for k, v in report.get("inputs", {}).items() if k.endswith(" speed")]
-    if not speeds or any(v["frames"] for _, v in speeds):
-        return None
-    (label, first), rest = speeds[0], speeds[1:]
-    line = (
-        f"{label}: {first['signal']} ({first['id']}): no frames in {group_digits(report['frames'])}"
-    )
-    if rest:
-        line += f" (nor any {', '.join(k.split()[0] for k, _ in rest)} speed)"
-    return line + "; apest inspect LOG --config FILE shows what the log holds"
-
-
-def group_digits(n: int) -> str:
-    """``55 314``: thousands apart by a space (as the issue and the reports write them)."""
-    return f"{n:,}".replace(",", " ")
-
-
 class OutputEncoder:
     """apest's own frames from dbc/apest.dbc: per-wheel estimates and the status."""
 
@@ -827,5 +789,4 @@ __all__ = [
     "j1939_pgn",
     "load_dbc",
     "load_dbc_file",
-    "no_speed_frames",
 ]

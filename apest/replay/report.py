@@ -8,6 +8,7 @@ additions: the run's counters, bad lines and what the decoder never saw.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,9 +17,8 @@ from apest import __version__
 from apest.config import BUILTIN_DBC, Config
 from apest.core.event import EventResult
 from apest.engine import Engine
-from apest.io.codec import group_digits
 from apest.io.logformats import BadLine
-from apest.text import table
+from apest.text import group_digits, table
 
 #: bad lines kept in the report with their line numbers
 MAX_BAD_LINES_KEPT = 100
@@ -231,3 +231,18 @@ def nothing_read(
 
 def _lines(n: int) -> str:
     return f"{group_digits(n)} line{'' if n == 1 else 's'}"
+
+
+def no_speed_frames(report: Mapping[str, Any]) -> str | None:
+    """One line if a replay saw no wheel-speed frame at all (the log and the config do not
+    match), naming the first wheel's speed as ``apest inspect`` does; else None."""
+    speeds = [(k, v) for k, v in report.get("inputs", {}).items() if k.endswith(" speed")]
+    if not speeds or any(v["frames"] for _, v in speeds):
+        return None
+    (label, first), rest = speeds[0], speeds[1:]
+    line = (
+        f"{label}: {first['signal']} ({first['id']}): no frames in {group_digits(report['frames'])}"
+    )
+    if rest:
+        line += f" (nor any {', '.join(k.split()[0] for k, _ in rest)} speed)"
+    return line + "; apest inspect LOG --config FILE shows what the log holds"
