@@ -78,8 +78,8 @@ def run_one(task: Task) -> dict[str, Any]:
     """Simulate one (scenario, seed) and score every setting's observations (a worker)."""
     from apest.config import parse_config
     from apest.replay import fast_replay_log
-    from apest.sim.engine import simulate
     from apest.sim.logfile import log_lines
+    from apest.sim.loop import simulate
     from apest.sim.score import score_run
     from apest.sim.truth import build_truth
 

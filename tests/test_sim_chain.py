@@ -17,10 +17,10 @@ from apest.sim import wheelsensor as wsen
 from apest.sim.braketorque import TorqueLag, asymptote_intercept, knee_force
 from apest.sim.bus import BusTiming, schedule
 from apest.sim.drift import Drift
-from apest.sim.engine import DT, T0, simulate
 from apest.sim.holdout import holdout_scenario, widen_spec
 from apest.sim.loadchange import Load, after_change, wheel_loads_t
 from apest.sim.logfile import log_lines
+from apest.sim.loop import DT, T0, simulate
 from apest.sim.scenarios import WHEELS, load_scenario
 from apest.sim.truth import build_truth
 

@@ -12,9 +12,9 @@ import pytest
 
 from apest.cli.simulate import register
 from apest.io.frames import parse_line
-from apest.sim.engine import simulate
 from apest.sim.frames import INPUT_MESSAGES, packer
 from apest.sim.logfile import log_lines
+from apest.sim.loop import simulate
 from apest.sim.output import write_outputs
 from apest.sim.scenarios import WHEELS, load_scenario
 
@@ -141,7 +141,7 @@ def test_start_moves_every_stamp_and_nothing_else(tmp_path: Path, scenario: str)
     stamp moves by the difference (to the microsecond the log prints), and so do the
     truth's times; the truth then says where the log starts."""
     from apest.cli.simulate import start_time
-    from apest.sim.engine import T0
+    from apest.sim.loop import T0
 
     a, b = tmp_path / "a.log", tmp_path / "b.log"
     start = start_time("2026-03-09T08:00")

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from apest.sim import measurement as meas
 from apest.sim.brakes import brake_force, chamber_step
-from apest.sim.engine import simulate
+from apest.sim.loop import simulate
 from apest.sim.scenarios import load_scenario
 from apest.sim.tyres import normal_loads, slip, wheel_speeds
 from apest.sim.vehicle import Body, G, accel, coast_decel, coast_down_speed, rk4_speed

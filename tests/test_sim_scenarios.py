@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from apest.sim.engine import simulate
+from apest.sim.loop import simulate
 from apest.sim.scenarios import WHEELS, ScenarioError, builtin_names, load_scenario
 from apest.sim.truth import build_truth
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from apest.plots import pyplot, save
-from apest.sim.engine import T0  # the simulator's log starts here
+from apest.sim.loop import T0  # the simulator's log starts here
 
 COLOURS = {"FL": "tab:blue", "FR": "tab:orange", "RL": "tab:green", "RR": "tab:red"}
 

@@ -9,7 +9,7 @@ The pieces, one concept per module:
 - :mod:`apest.sim.driver`: the drive cycle and the test modes of ch. 2.2;
 - :mod:`apest.sim.measurement`: noise, resolution and the floor truncation of ch. 6.5;
 - :mod:`apest.sim.frames`: packing signals into the DBC's frames;
-- :mod:`apest.sim.engine`: the 100 Hz loop tying them together;
+- :mod:`apest.sim.loop`: the 100 Hz loop tying them together;
 - :mod:`apest.sim.truth`: the ground-truth JSON;
 - :mod:`apest.sim.output`: the log and truth files (``apest simulate``).
 

@@ -4,7 +4,7 @@ With a bus model (:mod:`apest.sim.bus`) the lines are those of its schedule: in 
 order of their stamps, lost frames left out, copies logged twice.
 
 >>> from apest.sim.scenarios import load_scenario
->>> from apest.sim.engine import simulate
+>>> from apest.sim.loop import simulate
 >>> lines = list(log_lines(simulate(load_scenario("single_wheel"), 1, duration_s=0.02)))
 >>> len(lines), lines[0][:14], lines[0][20:33]
 (8, '(1700000000.00', 'can0 18FF100B')
@@ -15,8 +15,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 from apest.io.frames import format_line
-from apest.sim.engine import Run
 from apest.sim.frames import INPUT_MESSAGES, packer
+from apest.sim.loop import Run
 
 CHANNEL = "can0"
 

@@ -27,10 +27,10 @@ def write_outputs(
 
     ``holdout`` draws a truck no ordinary seed gives (:mod:`apest.sim.holdout`).
     ``start`` is the log's first stamp (epoch seconds; default
-    :data:`apest.sim.engine.T0`); the truth then says it as ``start_t``.
+    :data:`apest.sim.loop.T0`); the truth then says it as ``start_t``.
     """
-    from apest.sim.engine import T0, simulate
     from apest.sim.logfile import log_lines
+    from apest.sim.loop import T0, simulate
     from apest.sim.truth import build_truth
 
     if seed < 0:

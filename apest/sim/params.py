@@ -146,7 +146,7 @@ class Chain:
 #: a truck with none of the chain (every older scenario)
 NO_CHAIN = Chain()
 
-#: the order of the chain's random streams after the four of :func:`apest.sim.engine.simulate`
+#: the order of the chain's random streams after the four of :func:`apest.sim.loop.simulate`
 CHAIN_STREAMS = ("wheel_sensor", "pressure_sensor", "torque", "bus", "drift", "load_change")
 
 

@@ -48,7 +48,7 @@ FINE_TOLERANCE_BAR = 0.02
 EVENT_SLACK_S = 0.5
 #: the grid on which the estimate in force is compared with the truth (s)
 IN_FORCE_STEP_S = 1.0
-#: the simulator's logs start here (apest.sim.engine.T0), unless the truth's ``start_t`` says
+#: the simulator's logs start here (apest.sim.loop.T0), unless the truth's ``start_t`` says
 LOG_START = 1_700_000_000.0
 
 

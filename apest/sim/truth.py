@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from apest.sim.engine import DT, Run
+from apest.sim.loop import DT, Run
 from apest.sim.pressuresensor import PressureSensor
 from apest.sim.scenarios import WHEELS
 
