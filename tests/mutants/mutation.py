@@ -45,6 +45,7 @@ TESTS: dict[str, list[str]] = {
     "derivative": ["tests/test_derivative.py", "tests/test_bulk_components.py"],
     "delay": ["tests/test_delay.py", "tests/test_bulk_components.py"],
     "signals": ["tests/test_signals.py", "tests/test_estimator.py"],
+    "inputs": ["tests/test_inputs.py", "tests/test_codec.py"],
     "history": ["tests/test_history.py", "tests/test_estimator.py", "tests/test_fit_error.py"],
     "cusum": ["tests/test_cusum.py"],
     "lag": ["tests/test_lag.py"],
