@@ -25,7 +25,7 @@ def main(argv: list[str]) -> int:
     sys.path.insert(0, str(ROOT / "tests"))
     import foreign_layout
 
-    from apest.sim.engine import T0
+    from apest.sim.loop import T0
     from apest.sim.output import write_outputs
 
     a, b = T0 + WINDOW_S[0], T0 + WINDOW_S[1]
