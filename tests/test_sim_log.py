@@ -12,9 +12,9 @@ import pytest
 
 from apest.cli.simulate import register
 from apest.io.frames import parse_line
-from apest.sim.engine import simulate
 from apest.sim.frames import INPUT_MESSAGES, packer
 from apest.sim.logfile import log_lines
+from apest.sim.loop import simulate
 from apest.sim.output import write_outputs
 from apest.sim.scenarios import WHEELS, load_scenario
 
@@ -141,7 +141,7 @@ def test_start_moves_every_stamp_and_nothing_else(tmp_path: Path, scenario: str)
     stamp moves by the difference (to the microsecond the log prints), and so do the
     truth's times; the truth then says where the log starts."""
     from apest.cli.simulate import start_time
-    from apest.sim.engine import T0
+    from apest.sim.loop import T0
 
     a, b = tmp_path / "a.log", tmp_path / "b.log"
     start = start_time("2026-03-09T08:00")
@@ -183,11 +183,11 @@ def test_cli_rejects_unknown_scenario(tmp_path: Path) -> None:
         args.func(args)
 
 
-#: sha256 (first 16 hex digits) of the 60 s log and truth of seed 1 of each scenario that
-#: existed before the realistic chain (issue 17), made by the code of commit 3d240ac: the
-#: chain must leave them byte for byte as they were. road_realistic's truth alone changed
-#: on purpose: its one-sided knee's application pressure is now its asymptote's intercept
-#: (p_a + knee / 2, issue 17's definition; test_one_sided_knee_truth_is_the_asymptote)
+#: sha256 (first 16 hex digits) of the 60 s log and truth of seed 1 of each scenario
+#: older than the realistic chain, made by the code of commit 3d240ac: the chain must
+#: leave them byte for byte as they were. road_realistic's truth differs on purpose: its
+#: one-sided knee's application pressure is its asymptote's intercept (p_a + knee / 2,
+#: the definition test_one_sided_knee_truth_is_the_asymptote checks)
 BEFORE_THE_CHAIN = {
     "all_wheels_flat": ("0b15ca4eaeab756b", "5a10f85e9ebcb446"),
     "coarse_pressure": ("47bf03d5b59ccbbc", "eba2862e0a75862d"),

@@ -32,10 +32,11 @@ import numpy.typing as npt
 
 from apest.core.event import GATE_REASONS, EventResult
 from apest.core.history import RawHistory, Window
+from apest.core.inputs import VEHICLE_INPUTS, InputName, wheel_inputs
 from apest.core.onset_design import load_transfer
 from apest.core.onset_fit import WheelFit, fit_steps
 from apest.core.params import EstimatorParams
-from apest.core.signals import VEHICLE_INPUTS, SignalStore, wheel_inputs
+from apest.core.signals import SignalStore
 from apest.core.wheel import Snapshot, WheelEstimator
 
 #: gate reasons by the codes :meth:`Estimator.tick_many` works with (0: none)
@@ -99,8 +100,8 @@ class Estimator:
         self.store = SignalStore(names)
         idx = self.store.index
         self.wheels = [WheelEstimator(w.name, params) for w in params.wheels]
-        self._speed = [idx[f"speed_{w.name}"] for w in params.wheels]
-        self._press = [idx[f"pressure_{w.name}"] for w in params.wheels]
+        self._speed = [idx[str(InputName("speed", w.name))] for w in params.wheels]
+        self._press = [idx[str(InputName("pressure", w.name))] for w in params.wheels]
         partner: list[int | None] = []
         for w in params.wheels:
             others = [
@@ -500,7 +501,8 @@ def _guarded(start: Callable[[], _Job], n_wheels: int) -> _Job:
     """The steps of the fit ``start()`` begins, with an unexpected exception turned into
     its result: every wheel's fit fails with ``why = "error"`` and the exception's text
     and traceback as ``detail``, so its events are dropped (``fit_error``) and the
-    estimator goes on. Defence in depth: the fit is meant never to raise (issue 17).
+    estimator goes on. Defence in depth: the fit is meant never to raise, and one that
+    does must cost one event, not the daemon (tests/test_fit_error.py).
     The traceback starts here, the frame that caught it, so the ticks one by one and
     :meth:`Estimator.tick_many` give the same text."""
     try:

@@ -48,13 +48,14 @@ import functools
 import math
 import re
 import struct
-import sys
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from apest import logsetup
 from apest.config import BUILTIN_DBC, Config, ConfigError, unit_factor
+from apest.core.inputs import InputName
 
 NAN = math.nan
 INF = math.inf
@@ -286,15 +287,15 @@ def compile_signal(
             mux.append((compile_signal(sel, message, j1939=False), frozenset(s.multiplexer_ids)))
             s = sel
     return CompiledSignal(
-        sig.name,
-        start,
-        int(sig.length),
-        bool(sig.is_signed),
-        float(sig.scale),
-        float(sig.offset),
-        float(lo),
-        float(hi),
-        nv,
+        name=sig.name,
+        start=start,
+        length=int(sig.length),
+        signed=bool(sig.is_signed),
+        scale=float(sig.scale),
+        offset=float(sig.offset),
+        minimum=float(lo),
+        maximum=float(hi),
+        no_value_from=nv,
         motorola=sig.byte_order != "little_endian",
         frame_bytes=frame_bytes,
         float_bits=float_bits,
@@ -327,26 +328,6 @@ class DbcFile:
         if semantics != "auto":
             return semantics == "j1939"
         return self.declares_j1939 or self.all_extended
-
-
-def _warn(event: str, **kw: Any) -> None:
-    """A structlog warning; on stderr, readable, when nobody configured structlog."""
-    import structlog
-
-    if structlog.is_configured():
-        structlog.get_logger().warning(event, **kw)
-    else:
-        pairs = " ".join(f"{k}={v!r}" if isinstance(v, str) and " " in v else f"{k}={v}"
-                         for k, v in kw.items())  # fmt: skip
-        print(f"apest: warning: {event} {pairs}", file=sys.stderr)
-
-
-def _debug(event: str, **kw: Any) -> None:
-    """A structlog debug event (nothing when nobody configured structlog)."""
-    import structlog
-
-    if structlog.is_configured():
-        structlog.get_logger().debug(event, **kw)
 
 
 @functools.lru_cache(maxsize=32)
@@ -393,16 +374,16 @@ def load_dbc(path: Any) -> Any:
 
 def _config_key(store_name: str) -> str:
     """The config key that maps a store input: inputs.X or wheels.W.speed/pressure."""
-    kind, _, wheel = store_name.partition("_")
-    if kind in ("speed", "pressure"):
-        return f"wheels.{wheel}.{kind}"
+    name = InputName.parse(store_name)
+    if name.wheel is not None:
+        return f"wheels.{name.wheel}.{name.kind}"
     return f"inputs.{store_name}"
 
 
 def role_label(store_name: str) -> str:
     """How an operator calls an input: ``FL speed``, ``abs_active``."""
-    kind, _, wheel = store_name.partition("_")
-    return f"{wheel} {kind}" if kind in ("speed", "pressure") else store_name
+    name = InputName.parse(store_name)
+    return store_name if name.wheel is None else f"{name.wheel} {name.kind}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -473,52 +454,46 @@ class Role:
         return f"{self.ref} ({self.id_text})"
 
 
+@dataclass(slots=True)
 class DecodeCounters:
     """What the decoder saw: counted, never fatal."""
 
-    __slots__ = (
-        "decoded",
-        "fd_mismatch",
-        "missing_values",
-        "out_of_range",
-        "short_dlc",
-        "unknown_id",
-    )
-
-    def __init__(self) -> None:
-        self.decoded = 0
-        self.unknown_id = 0
-        self.short_dlc = 0
-        self.out_of_range = 0
-        self.missing_values = 0
-        self.fd_mismatch = 0  # a CAN FD frame of a classic message's id, or the reverse
+    decoded: int = 0
+    unknown_id: int = 0
+    short_dlc: int = 0
+    out_of_range: int = 0
+    missing_values: int = 0
+    fd_mismatch: int = 0  # a CAN FD frame of a classic message's id, or the reverse
 
     @property
     def errors(self) -> int:
         """Frames that failed to decode (for APEST_Status.DecodeErrors)."""
         return self.short_dlc + self.out_of_range + self.fd_mismatch
 
-    #: the counters in the order a row of them is kept (the bulk replay's per-tick arrays)
-    FIELDS = ("decoded", "unknown_id", "short_dlc", "out_of_range", "missing_values", "fd_mismatch")
-
     def as_dict(self) -> dict[str, int]:
-        return {k: getattr(self, k) for k in self.__slots__}
+        """The counters by name, in the order of the name (the reports list them so)."""
+        return {k: getattr(self, k) for k in sorted(COUNTER_FIELDS)}
 
     def set_all(self, row: list[int]) -> None:
-        """Set every counter from a row in :attr:`FIELDS` order."""
-        for k, v in zip(self.FIELDS, row, strict=True):
+        """Set every counter from a row in :data:`COUNTER_FIELDS` order."""
+        for k, v in zip(COUNTER_FIELDS, row, strict=True):
             setattr(self, k, v)
+
+
+#: the counters in the order a row of them is kept (the bulk replay's per-tick arrays)
+COUNTER_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(DecodeCounters))
 
 
 def _unit_of(
     store_name: str, sig: Any, config: Config, key: str, ref: str
 ) -> tuple[float, str, str]:
     """(factor onto apest's unit, that unit, the DBC's unit) of an input signal."""
-    kind, _, wheel = store_name.partition("_")
+    name = InputName.parse(store_name)
+    kind = name.wheel_kind
     dbc_unit = (sig.unit or "").strip()
-    if kind not in ("speed", "pressure"):
+    if kind is None or name.wheel is None:
         return 1.0, dbc_unit, dbc_unit
-    wc = config.wheels[wheel]
+    wc = config.wheels[name.wheel]
     override = wc.speed_unit if kind == "speed" else wc.pressure_unit
     unit = override or dbc_unit
     target = "km/h" if kind == "speed" else "bar"
@@ -527,7 +502,7 @@ def _unit_of(
         raise ConfigError(
             f'{key} = "{ref}": the DBC gives no unit; set {key}_unit (one of {known})'
         )
-    factor = unit_factor("speed" if kind == "speed" else "pressure", unit)
+    factor = unit_factor(kind, unit)
     if factor is None:
         raise ConfigError(
             f'{key} = "{ref}": unit "{unit}" is not a {kind} unit apest knows ({known});'
@@ -549,8 +524,8 @@ class InputDecoder:
             semantics = "j1939"  # PGN matching is J1939 whatever the file says
         refs: dict[str, str] = {n: r for n, r in config.inputs.items() if r}
         for w, wc in config.wheels.items():
-            refs[f"speed_{w}"] = wc.speed
-            refs[f"pressure_{w}"] = wc.pressure
+            refs[str(InputName("speed", w))] = wc.speed
+            refs[str(InputName("pressure", w))] = wc.pressure
         by_msg: dict[str, tuple[Any, list[tuple[int, CompiledSignal]]]] = {}
         self.input_message: dict[str, str] = {}
         self.roles: dict[str, Role] = {}
@@ -576,26 +551,28 @@ class InputDecoder:
             self.input_message[name] = msg_name
             ext = bool(msg.is_extended_frame)
             self.roles[name] = Role(
-                name,
-                key,
-                ref,
-                msg_name,
-                msg.frame_id,
-                ext,
-                unit,
-                dbc_unit,
-                f.path,
-                j1939,
+                store_name=name,
+                key=key,
+                ref=ref,
+                message=msg_name,
+                frame_id=msg.frame_id,
+                extended=ext,
+                unit=unit,
+                dbc_unit=dbc_unit,
+                dbc=f.path,
+                j1939=j1939,
                 by_pgn=self.match_pgn and ext,
             )
             if msg_name in f.quirks and msg_name not in f.warned:
                 f.warned.add(msg_name)
-                _warn("dbc_quirk", dbc=str(f.path), message=msg_name, problem=f.quirks[msg_name])
+                logsetup.warning(
+                    "dbc_quirk", dbc=str(f.path), message=msg_name, problem=f.quirks[msg_name]
+                )
         for f in files:  # quirks of messages apest does not read matter less: debug only
             others = sorted(set(f.quirks) - f.warned - {"*"})
             if others and "*" not in f.warned:
                 f.warned.add("*")
-                _debug("dbc_quirks_in_unused_messages", dbc=str(f.path), messages=others)
+                logsetup.debug("dbc_quirks_in_unused_messages", dbc=str(f.path), messages=others)
         self._ext: dict[int, MessageDecoder] = {}  # by id, or by PGN when matching PGNs
         self._std: dict[int, MessageDecoder] = {}
         self.input_ids: list[int] = []
@@ -746,26 +723,6 @@ class InputDecoder:
         }
 
 
-def no_speed_frames(report: Mapping[str, Any]) -> str | None:
-    """One line if a replay saw no wheel-speed frame at all (the log and the config do not
-    match), naming the first wheel's speed as ``apest inspect`` does; else None."""
-    speeds = [(k, v) for k, v in report.get("inputs", {}).items() if k.endswith(" speed")]
-    if not speeds or any(v["frames"] for _, v in speeds):
-        return None
-    (label, first), rest = speeds[0], speeds[1:]
-    line = (
-        f"{label}: {first['signal']} ({first['id']}): no frames in {group_digits(report['frames'])}"
-    )
-    if rest:
-        line += f" (nor any {', '.join(k.split()[0] for k, _ in rest)} speed)"
-    return line + "; apest inspect LOG --config FILE shows what the log holds"
-
-
-def group_digits(n: int) -> str:
-    """``55 314``: thousands apart by a space (as the issue and the reports write them)."""
-    return f"{n:,}".replace(",", " ")
-
-
 class OutputEncoder:
     """apest's own frames from dbc/apest.dbc: per-wheel estimates and the status."""
 
@@ -816,6 +773,7 @@ class OutputEncoder:
 
 
 __all__ = [
+    "COUNTER_FIELDS",
     "EFF_FLAG",
     "CompiledSignal",
     "DbcFile",
@@ -831,5 +789,4 @@ __all__ = [
     "j1939_pgn",
     "load_dbc",
     "load_dbc_file",
-    "no_speed_frames",
 ]

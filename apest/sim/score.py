@@ -42,13 +42,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 TOLERANCE_BAR = 0.05
-#: the tighter tolerance of ``WheelScore.events_to_fine`` (issue 25)
+#: the tighter tolerance of ``WheelScore.events_to_fine``
 FINE_TOLERANCE_BAR = 0.02
 #: an observation this close after an event's end still belongs to it (s)
 EVENT_SLACK_S = 0.5
 #: the grid on which the estimate in force is compared with the truth (s)
 IN_FORCE_STEP_S = 1.0
-#: the simulator's logs start here (apest.sim.engine.T0), unless the truth's ``start_t`` says
+#: the simulator's logs start here (apest.sim.loop.T0), unless the truth's ``start_t`` says
 LOG_START = 1_700_000_000.0
 
 

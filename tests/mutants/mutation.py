@@ -36,8 +36,8 @@ COPY_SKIP = {".git", ".venv", ".tools", "out", "mutants", "__pycache__", ".mypy_
              ".ruff_cache", ".pytest_cache", ".hypothesis"}  # fmt: skip
 
 #: per core module, the tests that exercise it (mutmut runs only those that reach the
-#: mutated function, out of these). Ordered: the modules that other work is changing
-#: (issue 25: the filter and the event fit) come last. event.py and params.py hold
+#: mutated function, out of these). Ordered: the filter and the event fit, the modules
+#: that change most often, come last. event.py and params.py hold
 #: dataclasses only: mutmut mutates functions, and finds nothing to change there.
 TESTS: dict[str, list[str]] = {
     "weco": ["tests/test_weco.py", "tests/test_bulk_components.py"],
@@ -45,8 +45,8 @@ TESTS: dict[str, list[str]] = {
     "derivative": ["tests/test_derivative.py", "tests/test_bulk_components.py"],
     "delay": ["tests/test_delay.py", "tests/test_bulk_components.py"],
     "signals": ["tests/test_signals.py", "tests/test_estimator.py"],
+    "inputs": ["tests/test_inputs.py", "tests/test_codec.py"],
     "history": ["tests/test_history.py", "tests/test_estimator.py", "tests/test_fit_error.py"],
-    "glr": ["tests/test_glr.py"],
     "cusum": ["tests/test_cusum.py"],
     "lag": ["tests/test_lag.py"],
     "observer": ["tests/test_observer.py"],

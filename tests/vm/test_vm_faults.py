@@ -1,4 +1,4 @@
-"""What a truck's bus does to apest, on a real SocketCAN bus under systemd (issue 20).
+"""What a truck's bus does to apest, on a real SocketCAN bus under systemd.
 
 One systemd boot (the fixture ``faults``) installs systemd/apest.service as in
 test_vm_daemon.py's scenario 2, seeds its state directory (a tiny tmpfs of its own)
@@ -91,8 +91,7 @@ def selected_rows() -> list[str]:
     wanted = [r for r in os.environ.get("APEST_VM_FAULT_ROWS", "").split(",") if r]
     unknown = set(wanted) - set(ROWS)
     assert not unknown, f"APEST_VM_FAULT_ROWS: no such rows {sorted(unknown)} (have {ROWS})"
-    rows = [r for r in ROWS if r in wanted] if wanted else list(ROWS)
-    return rows
+    return [r for r in ROWS if r in wanted] if wanted else list(ROWS)
 
 
 # --------------------------------------------------------------------------- host side
