@@ -223,11 +223,16 @@ def test_daemon_on_vcan_publishes_what_its_recording_replays_to(
     run_and_check_scenario1(tmp_path, DAEMON_CMD)
 
 
-def split_drive(log: Path, outdir: Path, at: float) -> tuple[Path, Path]:
-    """The drive's lines before and after ``at`` of its length, as two logs."""
+def split_drive(
+    log: Path, outdir: Path, at: float | None = None, cut: float | None = None
+) -> tuple[Path, Path]:
+    """The drive's lines before and after ``at`` of its length (or the stamp ``cut``),
+    as two logs."""
     lines = [ln for ln in log.read_text().splitlines() if ln.startswith("(")]
     t0, t1 = float(lines[0][1:].split(")")[0]), float(lines[-1][1:].split(")")[0])
-    cut = t0 + at * (t1 - t0)
+    if cut is None:
+        assert at is not None
+        cut = t0 + at * (t1 - t0)
     first = [ln for ln in lines if float(ln[1:].split(")")[0]) < cut]
     parts = outdir / "part1.log", outdir / "part2.log"
     parts[0].write_text("\n".join(first) + "\n")
@@ -410,6 +415,13 @@ def run_and_check_scenario2(
     drive = make_drive(tmp_path, DRIVE_S_SCENARIO2)
     for wheel in WHEELS:  # one to learn before the kill, more after the restart
         assert len(drive.replay["wheels"][wheel]["observations"]) >= 3, drive.replay
+    # The drive is played in two parts, apest killed between them and the second
+    # played once systemd has it running again: under emulation on a busy host the
+    # restart took 78 s, longer than a drive's remaining braking.
+    obs = {w: [o["t"] for o in drive.replay["wheels"][w]["observations"]] for w in WHEELS}
+    first, second = max(t[0] for t in obs.values()), min(t[1] for t in obs.values())
+    assert second - first > 2.0, obs  # a quiet stretch between every wheel's first two
+    split_drive(drive.log, tmp_path, cut=(first + second) / 2)
     state_dir = unit_state_dir(unit_text)
     dropin = vm_dropin(unit_text, program)
     iface = "vcan0"
@@ -432,9 +444,8 @@ systemctl is-active "$svc" > {out}/active-1.txt
 pid1=$(mainpid)
 echo "$pid1" > {out}/mainpid-1.txt
 {wait_for_apest_frame(180)}
-canplayer -I {out}/drive.log {iface}=can0 &
-PLAY_PID=$!
-# Mid-drive, once an observation is learned and saved: SIGKILL the main process.
+canplayer -I {out}/part1.log {iface}=can0
+# Between the parts, once an observation is learned and saved: SIGKILL the main process.
 count=0
 learned_one() {{
     local line data
@@ -462,7 +473,8 @@ wait_until 240 restarted || true
 mainpid > {out}/mainpid-2.txt
 date +%s.%N > {out}/restart-time.txt
 systemctl show -p NRestarts --value "$svc" > {out}/nrestarts.txt
-wait "$PLAY_PID"
+sleep 2   # its listen window (1.5 s) before it publishes
+canplayer -I {out}/part2.log {iface}=can0
 sleep 2   # the last estimates go out
 systemctl is-active "$svc" > {out}/active-2.txt || true
 systemctl stop "$svc"
