@@ -184,15 +184,28 @@ def test_a_decoder_reads_back_what_the_encoder_wrote() -> None:
 
 
 def test_ctrl_c_stops_it_quietly(tmp_path: Path) -> None:
+    """On a terminal (a pseudo-terminal here), once the view says it is waiting: Ctrl-C
+    ends it with exit 0 and nothing on stderr."""
+    import pty
+    import select
+
+    master, slave = pty.openpty()
     proc = subprocess.Popen(
         [sys.executable, "-m", "apest", "watch", "--interface", "virtual", "--channel", "x"],
-        stdout=subprocess.PIPE,
+        stdout=slave,
         stderr=subprocess.PIPE,
         cwd=tmp_path,
         env=dict(os.environ),
     )
-    time.sleep(3.0)  # started and listening
+    os.close(slave)
+    seen = b""
+    deadline = time.monotonic() + 120  # a loaded machine imports slowly
+    while b"waiting for apest's frames" not in seen:
+        assert time.monotonic() < deadline and proc.poll() is None, seen
+        if select.select([master], [], [], 0.5)[0]:
+            seen += os.read(master, 4096)
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=60)
+    os.close(master)
     assert proc.returncode == 0, err
-    assert err == b"" and out == b""
+    assert err == b"" and b"Ctrl-C stops" in seen
