@@ -42,22 +42,13 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing
 sys.path.insert(0, str(ROOT / "bench"))
 
 import _runs  # noqa: E402
+import accuracy  # noqa: E402
 
 from apest.core.change_filter import ChangeAwareFilter  # noqa: E402
 from apest.core.recursive_filter import VarianceAwareFilter  # noqa: E402
 
-SCENARIOS = (
-    "single_wheel",
-    "all_wheels_flat",
-    "test_modes",
-    "hilly_engine_brake",
-    "coarse_pressure",
-    "retarder_abs",
-    "road_realistic",
-    "realistic_chain",
-    "drifting_brake",
-    "load_change",
-)
+#: accuracy.py's matrix, but the drive that never brakes (it gives a filter nothing)
+SCENARIOS = tuple(s for s in accuracy.SCENARIOS if s != "no_braking")
 
 
 class Filter(Protocol):
