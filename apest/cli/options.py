@@ -13,6 +13,14 @@ from __future__ import annotations
 import argparse
 
 
+def add_bus(p: argparse.ArgumentParser) -> None:
+    """``--interface`` and ``--channel``: the CAN bus a live command opens."""
+    p.add_argument(
+        "--interface", default="socketcan", help="python-can interface (default: socketcan)"
+    )
+    p.add_argument("--channel", default="can0", help="CAN channel, e.g. can0 (default: can0)")
+
+
 def add_config(p: argparse.ArgumentParser) -> None:
     """``--config FILE``: the TOML configuration (docs/configuration.md)."""
     p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")

@@ -11,7 +11,7 @@ import time
 from types import FrameType
 from typing import Any
 
-from apest.cli.options import add_config, add_lock_offset, lock_offset_s
+from apest.cli.options import add_bus, add_config, add_lock_offset, lock_offset_s
 from apest.cli.usage import UsageError
 
 
@@ -27,10 +27,7 @@ def register(sub: Any) -> None:
             "docs/operations.md."
         ),
     )
-    p.add_argument(
-        "--interface", default="socketcan", help="python-can interface (default: socketcan)"
-    )
-    p.add_argument("--channel", default="can0", help="CAN channel, e.g. can0 (default: can0)")
+    add_bus(p)
     add_config(p)
     p.add_argument(
         "--state-dir",

@@ -22,7 +22,7 @@ import sys
 import time
 from typing import Any, TextIO
 
-from apest.cli.options import add_config
+from apest.cli.options import add_bus, add_config
 from apest.cli.usage import UsageError
 
 #: the terminal view is redrawn at most this often (s)
@@ -41,10 +41,7 @@ def register(sub: Any) -> None:
             "otherwise every change is one line. Ctrl-C stops it."
         ),
     )
-    p.add_argument(
-        "--interface", default="socketcan", help="python-can interface (default: socketcan)"
-    )
-    p.add_argument("--channel", default="can0", help="CAN channel, e.g. can0 (default: can0)")
+    add_bus(p)
     p.add_argument("--bitrate", type=int, help="bitrate for interfaces that set it (not socketcan)")
     add_config(p)
     p.add_argument(
