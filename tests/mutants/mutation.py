@@ -116,7 +116,10 @@ def run(module: str) -> dict[str, object]:
     killed = sorted(k for k, c in codes.items() if c in (1, 3))
     survived = sorted(k for k, c in codes.items() if c == 0)
     timeout = sorted(k for k, c in codes.items() if c in (24, 36, 152, 255, -24))
-    other = sorted(k for k in codes if k not in {*killed, *survived, *timeout})
+    # 33 is mutmut's "no tests": none of TESTS reached the mutated function, so the
+    # mutant was never run; it counts as not killed, and TESTS should be mended
+    no_tests = sorted(k for k, c in codes.items() if c == 33)
+    other = sorted(k for k in codes if k not in {*killed, *survived, *timeout, *no_tests})
     # a timeout is a mutant that made the tests hang or crawl: the tests noticed it
     score = (len(killed) + len(timeout)) / len(codes) if codes else 0.0
     summary: dict[str, object] = {
@@ -125,6 +128,7 @@ def run(module: str) -> dict[str, object]:
         "killed": len(killed),
         "timeout": len(timeout),
         "survived": survived,
+        "no_tests": no_tests,
         "other": {k: codes[k] for k in other},
         "score_pct": round(100 * score, 1),
         "seconds": round(seconds),
@@ -137,18 +141,18 @@ def run(module: str) -> dict[str, object]:
 def table() -> str:
     """The scores of every module run so far, as docs/testing.md's table."""
     rows = [
-        "| module | mutants | killed | survived | score | run time |",
-        "|---|---|---|---|---|---|",
+        "| module | mutants | killed | survived | reached by no test | score | run time |",
+        "|---|---|---|---|---|---|---|",
     ]
     for module in TESTS:
         path = OUT / f"{module}.json"
         if not path.exists():
-            rows.append(f"| {module} | not run yet | | | | |")
+            rows.append(f"| {module} | not run yet | | | | | |")
             continue
         s = json.loads(path.read_text(encoding="utf-8"))
         rows.append(
             f"| {module} | {s['mutants']} | {s['killed'] + s['timeout']} | {len(s['survived'])}"
-            f" | {s['score_pct']:.1f} % | {s['seconds']} s |"
+            f" | {len(s.get('no_tests', []))} | {s['score_pct']:.1f} % | {s['seconds']} s |"
         )
     return "\n".join(rows)
 
@@ -171,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{module:18} {s['score_pct']:5.1f} % of {s['mutants']} mutants killed"
             f" ({s['timeout']} by timeout), {len(s['survived'])} survived,"  # type: ignore[arg-type]
+            f" {len(s['no_tests'])} reached by no test,"  # type: ignore[arg-type]
             f" {len(s['other'])} other, in {s['seconds']} s"  # type: ignore[arg-type]
             f"  -> out/mutation/{module}.json",
             flush=True,
