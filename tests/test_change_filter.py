@@ -172,3 +172,220 @@ def test_never_a_non_finite_estimate(obs: list[tuple[float, float | None]]) -> N
 def test_thresholds_must_be_positive() -> None:
     with pytest.raises(ValueError, match="thresholds"):
         ChangeAwareFilter(0.4, change_threshold=0.0)
+
+
+def test_defaults_and_one_update_by_hand() -> None:
+    f = ChangeAwareFilter(0.4)
+    assert (f.initial, f.initial_spread, f.gate_sigma, f.min_var) == (0.4, 0.1, 4.0, 0.005**2)
+    assert (f.change_threshold, f.steady_threshold) == (6.0, 3.0)
+    assert (f.estimate, f.spread, f.count, f.evidence) == (0.4, 0.1, 0, 0.0)
+    assert f.changing is False and f.last_gated is False
+    f.update(0.45, 0.0004)
+    # both models from the prior spread 0.1; the tracking one adds 0.003^2 per event
+    var0 = 0.1 * 0.1
+    g_avg = var0 / (var0 + 0.0004)
+    prior = var0 + 0.003 * 0.003
+    g_track = prior / (prior + 0.0004)
+    s = f.state()
+    assert (s["average_bar"], s["average_var"]) == (0.4 + g_avg * 0.05, (1.0 - g_avg) * var0)
+    assert (s["track_bar"], s["track_var"]) == (0.4 + g_track * 0.05, (1.0 - g_track) * prior)
+    assert f.last_gated is False and f.initial == 0.4
+
+
+def test_the_evidence_of_one_observation_by_hand() -> None:
+    # l = -(log S + v^2 / S) / 2 with S = P + q + R for each model; the first test adds
+    # l_T - l_A (clipped to +-1) to a statistic that starts at 0
+    q = 0.05 * 0.05
+    f = ChangeAwareFilter(0.4, initial_spread=0.1, process_noise=0.05)
+    f.update(0.7, 0.0004)
+    s_avg, s_track = 0.01 + 0.0004, 0.01 + q + 0.0004
+    l_avg = -0.5 * (math.log(s_avg) + 0.09 / s_avg)
+    l_track = -0.5 * (math.log(s_track) + 0.09 / s_track)
+    assert 0.0 < l_track - l_avg < MAX_EVIDENCE
+    assert f.evidence == pytest.approx(l_track - l_avg, rel=1e-12)
+    assert f.changing is False
+
+
+def test_threshold_validation_edges() -> None:
+    assert ChangeAwareFilter(0.4, change_threshold=0.5).change_threshold == 0.5
+    assert ChangeAwareFilter(0.4, steady_threshold=0.5).steady_threshold == 0.5
+    for kw in ({"steady_threshold": 0.0}, {"change_threshold": -1.0}):
+        with pytest.raises(ValueError, match="thresholds"):
+            ChangeAwareFilter(0.4, **kw)
+
+
+def _state(
+    *,
+    changing: int,
+    average: tuple[float, float] = (0.5, 0.001),
+    track: tuple[float, float] = (0.6, 0.001),
+    count: int = 10,
+    evidence: float = 0.0,
+    stale: float = 0.0,
+) -> dict[str, float]:
+    """A state as state() writes it: estimate and var are those of the model in force."""
+    est, var = track if changing else average
+    return {
+        "estimate": est,
+        "count": count,
+        "var": var,
+        "average_bar": average[0],
+        "average_var": average[1],
+        "track_bar": track[0],
+        "track_var": track[1],
+        "changing": changing,
+        "evidence": evidence,
+        "stale_evidence": stale,
+    }
+
+
+@pytest.mark.parametrize(
+    "state",
+    [
+        _state(changing=1, count=17, evidence=1.25, stale=2.5),
+        _state(changing=0, average=(0.0, 0.002), track=(10.0, 0.003), evidence=0.75, stale=0.5),
+        _state(changing=1, average=(10.0, 0.002), track=(0.0, 0.003), count=0),
+    ],
+)
+def test_every_field_of_a_state_survives_a_round_trip(state: dict[str, float]) -> None:
+    f = ChangeAwareFilter(0.4, 0.15, 0.003)
+    f.restore(dict(state))
+    assert f.state() == state
+    assert f.changing is bool(state["changing"]) and f.last_gated is False
+
+
+def test_changing_saved_as_a_float_restores() -> None:
+    for changing in (0.0, 1.0):
+        state = _state(changing=int(changing))
+        state["changing"] = changing
+        f = ChangeAwareFilter(0.4)
+        f.restore(state)
+        assert f.changing is bool(changing)
+
+
+@pytest.mark.parametrize(
+    "key,value",
+    [("var", 0.0), ("average_bar", -0.001), ("track_bar", 10.001), ("track_var", math.inf)],
+)
+def test_restore_refuses_more_states(key: str, value: float) -> None:
+    state = _state(changing=0)
+    state[key] = value
+    with pytest.raises(ValueError, match=f"^{key} "):
+        ChangeAwareFilter(0.4).restore(state)
+
+
+def test_steady_again_at_the_steady_threshold() -> None:
+    # changing, T at 0.6 and A at 0.5: an observation at 0.5 is a clipped nat for A,
+    # which lifts the test's 2.5 to 3.5, over the steady threshold 3 (not the change
+    # threshold 6): the brake is steady again and A's estimate is in force
+    f = ChangeAwareFilter(0.4)
+    f.restore(_state(changing=1, evidence=2.5))
+    f.update(0.5, 0.0004)
+    assert f.changing is False and f.last_gated is False
+    assert f.estimate == f.state()["average_bar"]
+    assert f.state()["changing"] == 0 and f.evidence == 0.0
+    g = ChangeAwareFilter(0.4)
+    g.restore(_state(changing=1, evidence=1.5))
+    g.update(0.5, 0.0004)
+    assert g.changing is True and g.evidence == 2.5
+
+
+def test_a_change_at_the_change_threshold() -> None:
+    # steady: an observation at T's 0.6 is a clipped nat for T; 3.5 + 1 stays under the
+    # change threshold 6 (the steady threshold 3 is for going back), 5.5 + 1 is over it
+    f = ChangeAwareFilter(0.4)
+    f.restore(_state(changing=0, evidence=3.5))
+    f.update(0.6, 0.0004)
+    assert f.changing is False and f.evidence == 4.5
+    g = ChangeAwareFilter(0.4)
+    g.restore(_state(changing=0, evidence=5.5))
+    g.update(0.6, 0.0004)
+    s = g.state()
+    assert g.changing is True and s["changing"] == 1
+    assert (s["average_bar"], s["average_var"]) == (s["track_bar"], s["track_var"])
+    assert (s["evidence"], s["stale_evidence"]) == (0.0, 0.0)
+
+
+def test_a_stale_average_restarts_from_the_tracking_model_and_stays_changing() -> None:
+    # changing, an observation at T's 0.6: the steady test gains nothing, the stale test
+    # a clipped nat; 5.5 + 1 is over the change threshold: A restarts from T
+    f = ChangeAwareFilter(0.4)
+    f.restore(_state(changing=1, stale=5.5))
+    f.update(0.6, 0.0004)
+    s = f.state()
+    assert f.changing is True and s["changing"] == 1
+    assert (s["average_bar"], s["average_var"]) == (s["track_bar"], s["track_var"])
+    assert (s["evidence"], s["stale_evidence"]) == (0.0, 0.0)
+    g = ChangeAwareFilter(0.4)
+    g.restore(_state(changing=1, stale=4.5))
+    g.update(0.6, 0.0004)
+    assert g.changing is True and g.state()["stale_evidence"] == 5.5
+    assert g.state()["average_bar"] != g.state()["track_bar"]
+
+
+def test_the_gate_is_gate_sigma_squared_times_the_predicted_variance() -> None:
+    # changing: the tracking model's P + q + R = 0.01 + 0.01 + 0.01 = 0.03; at 4 sigma
+    # an innovation of 0.6 (0.36 < 0.48) is applied and one of 0.75 (0.5625) gated
+    def changed() -> ChangeAwareFilter:
+        f = ChangeAwareFilter(0.4, process_noise=0.1)
+        f.restore(_state(changing=1, track=(0.5, 0.01)))
+        return f
+
+    f = changed()
+    f.update(1.1, 0.01)
+    assert f.last_gated is False and f.count == 11
+    g = changed()
+    assert g.update(1.25, 0.01) == 0.5 and g.last_gated is True and g.count == 10
+
+
+def test_the_gate_boundary_is_applied() -> None:
+    # steady: A's P + R = 0.125 + 0.125 = 0.25 (no process noise); at 2 sigma an
+    # innovation of exactly 1.0 is on the gate (1.0 = 4 * 0.25, exactly): applied
+    f = ChangeAwareFilter(0.4, gate_sigma=2.0)
+    f.restore(_state(changing=0, average=(0.5, 0.125)))
+    assert f.update(1.5, 0.125) == 1.0 and f.last_gated is False
+
+
+def test_the_gate_opens_from_the_fourth_observation() -> None:
+    f = ChangeAwareFilter(0.4)
+    f.restore(_state(changing=0, count=2))
+    f.update(3.0, 0.0004)
+    assert f.last_gated is False and f.count == 3
+    g = ChangeAwareFilter(0.4)
+    g.restore(_state(changing=0, count=3))
+    assert g.update(3.0, 0.0004) == 0.5 and g.last_gated is True
+
+
+def test_relearning_starts_both_models_from_the_prior_spread() -> None:
+    f = ChangeAwareFilter(0.4, initial_spread=0.1, process_noise=0.003)
+    for _ in range(10):
+        f.update(0.45, 0.0004)
+    est = f.estimate
+    for _ in range(3):
+        f.update(0.9, 0.0004)
+    assert f.changing is True and f.last_gated is False
+    var0 = 0.1 * 0.1
+    g_avg = var0 / (var0 + 0.0004)
+    prior = var0 + 0.003 * 0.003
+    g_track = prior / (prior + 0.0004)
+    s = f.state()
+    assert s["average_var"] == pytest.approx((1.0 - g_avg) * var0, rel=1e-12)
+    assert s["track_var"] == pytest.approx((1.0 - g_track) * prior, rel=1e-12)
+    assert s["track_bar"] == pytest.approx(est + g_track * (0.9 - est), rel=1e-12)
+
+
+def test_a_restore_forgets_the_outliers_before_the_save() -> None:
+    # a saved filter that had just gated one outlier: the restored one gates two more
+    # before it relearns, as a filter that had seen none
+    a = ChangeAwareFilter(0.4)
+    for _ in range(10):
+        a.update(0.45, 0.0004)
+    a.update(0.9, 0.0004)
+    assert a.last_gated is True
+    b = ChangeAwareFilter(0.4)
+    b.restore(a.state())
+    assert b.last_gated is False
+    est = b.estimate
+    assert b.update(0.9, 0.0004) == est and b.last_gated is True
+    assert b.update(0.9, 0.0004) == est and b.last_gated is True
+    assert b.update(0.9, 0.0004) > 0.85 and b.last_gated is False and b.changing is True
