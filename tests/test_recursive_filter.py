@@ -269,3 +269,12 @@ def test_variance_aware_restore_refuses_a_variance_it_cannot_have(var: float) ->
     with pytest.raises(ValueError, match=r"^var "):
         f.restore({"estimate": 0.45, "count": 3, "var": var})
     assert (f.estimate, f.count, f.p) == (0.4, 0, 0.1 * 0.1)
+
+
+def test_variance_aware_restored_filter_relearns_at_the_third_outlier() -> None:
+    # restored past the fourth observation, the gate is open at once: the first two
+    # outliers are gated and the third relearns, as in a filter that ran there
+    f = _restored(5)
+    assert f.update(3.0, var=0.125) == 0.5 and f.last_gated is True
+    assert f.update(3.0, var=0.125) == 0.5 and f.last_gated is True
+    assert f.update(3.0, var=0.125) > 0.5 and f.last_gated is False
