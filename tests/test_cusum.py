@@ -238,3 +238,33 @@ def test_variance_factor_by_hand() -> None:
     assert variance_factor(z, 2) == pytest.approx(1.25, rel=1e-12)
     assert variance_factor([x + 100.0 for x in z], 2) == pytest.approx(1.25, rel=1e-9)
     assert variance_factor([1.0, -1.0] * 4, 1) == 1.0  # anticorrelated: never below 1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"k": -0.1}, r"^k must be >= 0, got -0.1$"),
+        ({"h": -1.0}, r"^h must be >= 0, got -1.0$"),
+        ({"h": 1.0, "arl0": 100.0}, r"^give h or arl0, not both$"),
+        ({"variance_factor": 0.0}, r"^variance_factor must be > 0, got 0.0$"),
+    ],
+)
+def test_the_detector_names_what_is_wrong(kwargs: dict[str, float], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        LowerCusum(**kwargs)
+
+
+def test_the_detector_keeps_its_parameters() -> None:
+    c = LowerCusum(h=3.0)
+    assert (c.k, c.h, c.variance_factor) == (0.5, 3.0, 1.0)
+    w = LowerCusum(h=3.0, variance_factor=4.0)
+    assert w.variance_factor == 4.0
+    assert w.arl0 == arl(3.0, 0.5, 0.0, 4.0) != c.arl0
+
+
+def test_a_statistic_of_exactly_0_is_a_zero_for_the_change_index() -> None:
+    # k = 0.5: 1.0 after -1.5, then 1.0 - 0.5 - 0.5 = 0.0 exactly at sample 1; the
+    # change begins after it, at sample 2, though the alarm is at 3
+    c = LowerCusum(k=0.5, h=3.0)
+    assert [c.update(z) for z in (-1.5, 0.5, -3.0, -3.0)] == [False, False, False, True]
+    assert (c.alarm_index, c.change_index) == (3, 2)
