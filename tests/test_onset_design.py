@@ -159,3 +159,29 @@ def test_the_design_keeps_its_params_and_the_columns_their_layout() -> None:
     cols = des.columns([0], np.array([[0.2, 0.4, 0.6]]))
     for sub in (cols.at(0), cols.candidates([0, 2])):
         assert (sub.ns, sub.ng) == (cols.ns, cols.ng) == (des.ns, des.ng)
+
+
+def _design_with(p: np.ndarray, **kw: object) -> EventDesign:
+    t = np.asarray(np.arange(400) * 0.01, dtype=np.float64)
+    v = 50.0 - np.vstack([np.zeros(400), 0.5 * np.clip(p[0] - 0.4, 0.0, None)])
+    return EventDesign(t, v, p, [1], OnsetParams(method="fit"), None, None, None, **kw)  # type: ignore[arg-type]
+
+
+def test_the_hinges_open_from_the_first_block_with_pressure() -> None:
+    t = np.arange(400) * 0.01
+    des = _design_with(np.clip(t - 3.0, 0.0, None)[None, :])
+    first = int(np.flatnonzero(np.clip(t - 3.0, 0.0, None) > 0.0)[0])  # sample 301
+    assert des.b0 == first // des.m > 0
+    assert des.on == des.nb - des.b0 and des.pressures.shape == (des.on * des.m, 1)
+    # no pressure at all: every block could open
+    none = _design_with(np.zeros((1, 400)))
+    assert (none.b0, none.on) == (0, none.nb)
+
+
+def test_the_force_lags_are_kept_as_floats() -> None:
+    t = np.arange(400) * 0.01
+    p = np.clip(t - 3.0, 0.0, None)[None, :]
+    assert _design_with(p).force_lags.tolist() == [0.0]
+    lags = _design_with(p, force_lags=[0])
+    assert lags.force_lags.dtype == np.float64 and lags.force_lags.tolist() == [0.0]
+    assert _design_with(p, force_lags=[0.05]).force_lags.tolist() == [0.05]
