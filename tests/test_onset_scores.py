@@ -85,3 +85,11 @@ def test_the_profile_by_hand_and_its_sign_rule() -> None:
     assert _alone(1.0, 0.0, 1.0, 0.0, 1.0) == np.inf
     assert _alone(1.0, 0.0, 1.0, 1.0, -1.0) == np.inf
     assert _alone(1.0, 0.0, 1.0, 1.0, 1e-9) == pytest.approx(9.0, rel=1e-12)
+
+
+def test_a_pivot_of_exactly_1e_12_of_its_diagonal_is_singular() -> None:
+    # found by search: c - b^2 rounds to exactly 1e-12 c, the pivot test's bound
+    b, c = 1.0000444493028002, 1.000088900582341
+    assert c - b * b == 1e-12 * c
+    assert inverse_factor([[1.0, b], [b, c]]) is None
+    assert inverse_factor([[1.0, b], [b, c * (1.0 + 1e-15)]]) is not None
