@@ -57,8 +57,8 @@ TESTS: dict[str, list[str]] = {
     "recursive_filter": ["tests/test_recursive_filter.py"],
     "change_filter": ["tests/test_change_filter.py"],
     "onset_scores": ["tests/test_onset_scores.py", "tests/test_onset_fit.py"],
-    "onset_design": ["tests/test_onset_design.py", "tests/test_onset_fit.py"],
-    "onset_fit": ["tests/test_onset_fit.py", "tests/test_fit_error.py"],
+    "onset_design": ["tests/test_onset_design.py", "tests/test_onset_fit.py", "tests/test_lag.py"],
+    "onset_fit": ["tests/test_onset_fit.py", "tests/test_fit_error.py", "tests/test_lag.py"],
 }
 
 
