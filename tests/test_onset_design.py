@@ -185,3 +185,47 @@ def test_the_force_lags_are_kept_as_floats() -> None:
     lags = _design_with(p, force_lags=[0])
     assert lags.force_lags.dtype == np.float64 and lags.force_lags.tolist() == [0.0]
     assert _design_with(p, force_lags=[0.05]).force_lags.tolist() == [0.05]
+
+
+def test_the_force_lag_runs_over_each_samples_own_step() -> None:
+    # jittered sample times: sample_dt is each hinge sample's step, the first one's
+    # being the step before it, or the second's when the event starts with pressure
+    rng = np.random.default_rng(2)
+    t = np.cumsum(rng.uniform(0.008, 0.012, 400))
+    ramp = np.clip(t - t[0] - 3.0, 0.0, None)[None, :]
+    v = 50.0 - np.vstack([np.zeros(400), 0.5 * np.clip(ramp[0] - 0.4, 0.0, None)])
+    dt = np.diff(t)
+    late = EventDesign(t, v, ramp, [1], OnsetParams(method="fit"), None, None, None)
+    start = late.b0 * late.m
+    assert start > 0 and late.sample_dt.tolist() == dt[start - 1 : late.nb * late.m - 1].tolist()
+    early = EventDesign(t, v, ramp + 0.1, [1], OnsetParams(method="fit"), None, None, None)
+    assert early.b0 == 0
+    assert early.sample_dt.tolist() == [dt[0], *dt[: early.nb * early.m - 1].tolist()]
+    for des in (late, early):
+        assert des.sample_dt.shape == (des.on * des.m,)
+        lagged = des.columns([0], np.array([[0.2, 0.5]]), force_lags=[0.05])
+        assert np.isfinite(lagged.entries).all()
+
+
+def test_the_columns_take_the_force_lag_from_its_smallest_tau() -> None:
+    des = _design()
+    thetas = np.array([[0.2, 0.4]])
+    plain = des.columns([0], thetas).entries
+    assert np.array_equal(des.columns([0], thetas, force_lags=[0.0]).entries, plain)
+    below = des.columns([0], thetas, force_lags=[MIN_FORCE_LAG_S * 0.99]).entries
+    assert np.array_equal(below, plain)
+    at = des.columns([0], thetas, force_lags=[MIN_FORCE_LAG_S]).entries
+    assert np.isfinite(at).all() and not np.array_equal(at, plain)
+    # a longer lag moves the columns further
+    longer = des.columns([0], thetas, force_lags=[0.05]).entries
+    assert np.abs(longer - plain).max() > np.abs(at - plain).max() > 0.0
+
+
+def test_the_columns_take_the_pressures_given() -> None:
+    des = _design()
+    thetas = np.array([[0.2, 0.4]])
+    plain = des.columns([0], thetas).entries
+    same = des.columns([0], thetas, pressures=des.pressures.copy()).entries
+    assert np.array_equal(same, plain)
+    doubled = des.columns([0], thetas, pressures=2.0 * des.pressures).entries
+    assert not np.array_equal(doubled, plain)
