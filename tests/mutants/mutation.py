@@ -29,6 +29,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "out" / "mutation"
@@ -138,6 +139,53 @@ def run(module: str) -> dict[str, object]:
     return summary
 
 
+def recheck(module: str) -> dict[str, object]:
+    """Run the survivors of the last run of ``module`` (and the mutants no test reached)
+    again, against the tests as they are now: after tests were added, far quicker than
+    a new run. Each is run as mutmut runs it (``MUTANT_UNDER_TEST`` selects it in the
+    run's copy of the code), against all of the module's :data:`TESTS`."""
+    work = OUT / module
+    path = OUT / f"{module}.json"
+    summary: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    mutants = work / "mutants"
+    for test in TESTS[module]:  # the tests as they are now, into the run's copy
+        shutil.copy2(ROOT / test, mutants / test)
+    shutil.copy2(ROOT / "tests" / "mutants" / "mutation.py", mutants / "tests" / "mutants")
+    env = dict(os.environ, APEST_NO_SHRINK="1", APEST_SKIP_VM="1", PYTHONPATH=str(mutants))
+    env.pop("APEST_REQUIRE_VM", None)
+    t0 = time.perf_counter()
+    again = [*summary["survived"], *summary.get("no_tests", [])]
+    survived, timeout = [], []
+    for name in again:
+        try:
+            rc = subprocess.run(
+                [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:randomly",
+                 "-p", "no:cacheprovider", *TESTS[module]],
+                cwd=mutants, env=dict(env, MUTANT_UNDER_TEST=name),
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False, timeout=600,
+            ).returncode  # fmt: skip
+        except subprocess.TimeoutExpired:
+            timeout.append(name)
+            continue
+        if rc == 0:
+            survived.append(name)
+        elif rc not in (1, 3):
+            raise RuntimeError(f"mutation: {name}: pytest exited {rc}")
+    killed = summary["mutants"] - len(survived) - summary["timeout"] - len(timeout)
+    killed -= len(summary["other"])
+    summary.update(
+        killed=killed,
+        timeout=summary["timeout"] + len(timeout),
+        survived=survived,
+        no_tests=[],
+        score_pct=round(100 * (killed + summary["timeout"] + len(timeout)) / summary["mutants"], 1),
+        recheck_seconds=round(time.perf_counter() - t0),
+        tests=TESTS[module],
+    )
+    path.write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    return summary
+
+
 def table() -> str:
     """The scores of every module run so far, as docs/testing.md's table."""
     rows = [
@@ -161,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("modules", nargs="*", help=f"core modules (default: all): {', '.join(TESTS)}")
     ap.add_argument("--table", action="store_true", help="print the scores so far (markdown)")
+    ap.add_argument(
+        "--recheck", action="store_true", help="run the last run's survivors against the tests now"
+    )
     args = ap.parse_args(argv)
     if args.table:
         print(table())
@@ -171,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     OUT.mkdir(parents=True, exist_ok=True)
     for module in args.modules or list(TESTS):
-        s = run(module)
+        s = recheck(module) if args.recheck else run(module)
         print(
             f"{module:18} {s['score_pct']:5.1f} % of {s['mutants']} mutants killed"
             f" ({s['timeout']} by timeout), {len(s['survived'])} survived,"  # type: ignore[arg-type]
