@@ -22,7 +22,7 @@ from onset_reference import dense_window, reference_fit
 
 from apest.core.dequantize import dequantize_rows
 from apest.core.onset_design import MIN_FORCE_LAG_S, EventDesign, first_order_lag, load_transfer
-from apest.core.onset_fit import WheelFit, _least, _left_out, _released, fit_event, fit_steps
+from apest.core.onset_fit import WheelFit, _left_out, fit_event, fit_steps
 from apest.core.onset_scores import eliminate, full_fit, profile, whiten
 from apest.core.params import OnsetParams
 
@@ -446,25 +446,3 @@ def test_a_fast_application_gets_a_window_long_enough_to_read_it() -> None:
     assert max(errors) < 0.04  # 5 ms at 8 bar/s, under one step of the 0.05 bar pressure
     slow = fit_event(*args, OnsetParams(method="fit", p_hi_bar=1.6, min_window_s=0.8))
     assert [f.theta for f in slow if f] == [f.theta for f in long if f]  # deterministic
-
-
-def test_the_release_begins_where_a_wheel_falls_drop_bar_below_its_highest() -> None:
-    p = np.array([[0.0, 1.0, 2.0, 2.0, 1.5, 0.5]])
-    assert _released(p, 0.3) == 4  # 1.5 < 2.0 - 0.3
-    assert _released(p, 0.5) == 5  # 1.5 is not below 1.5; 0.5 is
-    assert _released(p, 2.0) == 6  # never: the length
-    # the first wheel to fall ends it, whichever it is
-    two = np.array([[0.0, 1.0, 2.0, 2.0, 2.0, 2.0], [0.0, 1.0, 1.0, 0.2, 0.0, 0.0]])
-    assert _released(two, 0.5) == 3 and _released(two[::-1], 0.5) == 3
-
-
-def test_the_least_of_a_profile_by_hand() -> None:
-    # the vertex of the parabola through the lowest point and its neighbours
-    assert _least(np.array([4.0, 1.0, 0.0, 1.0, 4.0]) + 2.0) == 2.0
-    assert _least(np.array([3.0, 1.5, 1.0, 2.5])) == 0.9375  # 1 - (2.5 - 1.5)^2 / 8
-    assert _least(np.array([1.5, 1.0, 2.5, 3.0])) == 0.9375  # its lowest at index 1
-    assert _least(np.array([2.5, 1.0, 1.5])) == 0.9375  # ... and next to the end
-    # at an end of the grid, or beside an impossible (infinite) score, the lowest itself
-    assert _least(np.array([1.0, 2.0, 3.0])) == 1.0
-    assert _least(np.array([3.0, 2.0, 1.0])) == 1.0
-    assert _least(np.array([np.inf, 1.0, 2.0])) == 1.0

@@ -59,7 +59,12 @@ TESTS: dict[str, list[str]] = {
     "change_filter": ["tests/test_change_filter.py"],
     "onset_scores": ["tests/test_onset_scores.py", "tests/test_onset_fit.py"],
     "onset_design": ["tests/test_onset_design.py", "tests/test_onset_fit.py", "tests/test_lag.py"],
-    "onset_fit": ["tests/test_onset_fit.py", "tests/test_fit_error.py", "tests/test_lag.py"],
+    "onset_fit": [
+        "tests/test_onset_fit_parts.py",
+        "tests/test_onset_fit.py",
+        "tests/test_fit_error.py",
+        "tests/test_lag.py",
+    ],
 }
 
 
@@ -139,11 +144,13 @@ def run(module: str) -> dict[str, object]:
     return summary
 
 
-def recheck(module: str) -> dict[str, object]:
+def recheck(module: str, only: list[str] | None = None) -> dict[str, object]:
     """Run the survivors of the last run of ``module`` (and the mutants no test reached)
     again, against the tests as they are now: after tests were added, far quicker than
     a new run. Each is run as mutmut runs it (``MUTANT_UNDER_TEST`` selects it in the
-    run's copy of the code), against all of the module's :data:`TESTS`."""
+    run's copy of the code), against all of the module's :data:`TESTS`; with ``only``,
+    only the mutants whose names contain one of its strings (the others stay as they
+    were)."""
     work = OUT / module
     path = OUT / f"{module}.json"
     summary: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
@@ -155,8 +162,9 @@ def recheck(module: str) -> dict[str, object]:
     env.pop("APEST_REQUIRE_VM", None)
     t0 = time.perf_counter()
     again = [*summary["survived"], *summary.get("no_tests", [])]
-    survived, timeout = [], []
-    for name in again:
+    survived = [name for name in again if only and not any(o in name for o in only)]
+    timeout: list[str] = []
+    for name in (name for name in again if name not in survived):
         try:
             rc = subprocess.run(
                 [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:randomly",
@@ -212,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--recheck", action="store_true", help="run the last run's survivors against the tests now"
     )
+    ap.add_argument("--only", action="append", help="with --recheck: mutants named with this")
     args = ap.parse_args(argv)
     if args.table:
         print(table())
@@ -222,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     OUT.mkdir(parents=True, exist_ok=True)
     for module in args.modules or list(TESTS):
-        s = recheck(module) if args.recheck else run(module)
+        s = recheck(module, args.only) if args.recheck else run(module)
         print(
             f"{module:18} {s['score_pct']:5.1f} % of {s['mutants']} mutants killed"
             f" ({s['timeout']} by timeout), {len(s['survived'])} survived,"  # type: ignore[arg-type]
