@@ -1,11 +1,14 @@
 """The event fit's small steps (apest.core.onset_fit) by hand: where the release
-begins, and the least of a profile sampled on a grid."""
+begins, the least of a profile sampled on a grid, the rate where theta is crossed."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
+from test_onset_fit import _design, _event
 
-from apest.core.onset_fit import _least, _released
+from apest.core.onset_fit import _least, _released, _verdicts
+from apest.core.params import OnsetParams
 
 
 def test_the_release_begins_where_a_wheel_falls_drop_bar_below_its_highest() -> None:
@@ -28,3 +31,35 @@ def test_the_least_of_a_profile_by_hand() -> None:
     assert _least(np.array([1.0, 2.0, 3.0])) == 1.0
     assert _least(np.array([3.0, 2.0, 1.0])) == 1.0
     assert _least(np.array([np.inf, 1.0, 2.0])) == 1.0
+
+
+def test_the_rate_where_each_wheel_crosses_its_theta() -> None:
+    # the rate is the secant over +-2 samples around the crossing (fewer at the ends);
+    # on a parabola the secant is the slope at the middle of its two times, by hand
+    params = OnsetParams(method="fit")
+    ev = _event()
+    des, p_fit = _design(params, ev)
+    t = ev["t"][: p_fit.shape[1]]
+    x = t - t[0]
+    n = t.size
+    p_hat = np.vstack(
+        [
+            2.0 * np.clip(x - 3.0, 0.0, None) ** 2,  # crosses 0.5 in the middle
+            1.0 + x**2,  # above its theta from the first sample
+            10.0 * x**2,  # crosses at the last sample
+            np.zeros(n),  # never reaches it
+        ]
+    )
+    theta = [0.5, 0.5, float(10.0 * x[-1] ** 2) - 1e-9, 0.5]
+    current = des.columns(range(4), np.array(theta)[:, None]).candidates(0)
+    fits, _ = _verdicts(des, t, p_hat, theta, current, {}, params, params.p_hi_bar)
+    first = int(np.argmax(p_hat[0] >= 0.5))
+    assert 2 < first < n - 3
+    lo, top = first - 2, first + 2
+    assert fits[0].t_cross == t[first]
+    assert fits[0].rate == pytest.approx(4.0 * ((x[lo] + x[top]) / 2 - 3.0), rel=1e-9)
+    assert fits[1].t_cross == t[0]
+    assert fits[1].rate == pytest.approx(x[2], rel=1e-9)  # over samples 0..2
+    assert fits[2].t_cross == t[-1]
+    assert fits[2].rate == pytest.approx(10.0 * (x[-3] + x[-1]), rel=1e-9)
+    assert fits[3].t_cross == t[-1]  # never crossed: the window's end
