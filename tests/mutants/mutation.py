@@ -160,23 +160,33 @@ def recheck(module: str, only: list[str] | None = None) -> dict[str, object]:
     shutil.copy2(ROOT / "tests" / "mutants" / "mutation.py", mutants / "tests" / "mutants")
     env = dict(os.environ, APEST_NO_SHRINK="1", APEST_SKIP_VM="1", PYTHONPATH=str(mutants))
     env.pop("APEST_REQUIRE_VM", None)
+
+    def pytest(name: str, limit: float | None) -> int:
+        return subprocess.run(
+            [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:randomly",
+             "-p", "no:cacheprovider", *TESTS[module]],
+            cwd=mutants, env=dict(env, MUTANT_UNDER_TEST=name),
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False, timeout=limit,
+        ).returncode  # fmt: skip
+
     t0 = time.perf_counter()
+    if pytest("", None) != 0:
+        raise RuntimeError(f"mutation: {module}: the tests fail on the unmutated copy")
+    # a mutant that makes the tests loop or crawl: several times the clean run is a kill
+    limit = 5 * (time.perf_counter() - t0) + 30.0
     again = [*summary["survived"], *summary.get("no_tests", [])]
     survived = [name for name in again if only and not any(o in name for o in only)]
     timeout: list[str] = []
     for name in (name for name in again if name not in survived):
         try:
-            rc = subprocess.run(
-                [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:randomly",
-                 "-p", "no:cacheprovider", *TESTS[module]],
-                cwd=mutants, env=dict(env, MUTANT_UNDER_TEST=name),
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False, timeout=600,
-            ).returncode  # fmt: skip
+            rc = pytest(name, limit)
         except subprocess.TimeoutExpired:
             timeout.append(name)
             continue
         if rc == 0:
             survived.append(name)
+        elif rc < 0:  # killed by a signal (out of memory, a stray kill): not a verdict
+            raise RuntimeError(f"mutation: {name}: pytest was killed by signal {-rc}")
         elif rc not in (1, 3):
             raise RuntimeError(f"mutation: {name}: pytest exited {rc}")
     killed = summary["mutants"] - len(survived) - summary["timeout"] - len(timeout)
