@@ -63,3 +63,18 @@ def test_the_rate_where_each_wheel_crosses_its_theta() -> None:
     assert fits[2].t_cross == t[-1]
     assert fits[2].rate == pytest.approx(10.0 * (x[-3] + x[-1]), rel=1e-9)
     assert fits[3].t_cross == t[-1]  # never crossed: the window's end
+
+
+def test_a_wheel_without_a_profile_is_flat() -> None:
+    # at the true thetas every other test passes; with no profile (no descent) there is
+    # no curvature, so no variance: the verdict is flat_profile, named as such
+    params = OnsetParams(method="fit")
+    ev = _event()
+    des, p_hat = _design(params, ev)
+    theta = [0.40, 0.45, 0.35, 0.50]
+    current = des.columns(range(4), np.array(theta)[:, None]).candidates(0)
+    t = ev["t"][: p_hat.shape[1]]
+    fits, sigma2 = _verdicts(des, t, p_hat, theta, current, {}, params, params.p_hi_bar)
+    assert sigma2 > 0.0
+    assert [(f.ok, f.why) for f in fits] == [(False, "flat_profile")] * 4
+    assert all(f.gain > 0.0 and f.variance == np.inf for f in fits)
