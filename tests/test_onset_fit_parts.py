@@ -27,6 +27,7 @@ def test_the_least_of_a_profile_by_hand() -> None:
     assert _least(np.array([3.0, 1.5, 1.0, 2.5])) == 0.9375  # 1 - (2.5 - 1.5)^2 / 8
     assert _least(np.array([1.5, 1.0, 2.5, 3.0])) == 0.9375  # its lowest at index 1
     assert _least(np.array([2.5, 1.0, 1.5])) == 0.9375  # ... and next to the end
+    assert _least(np.array([1.5, 1.0, 1.25])) == 1.0 - 0.0625 / 6.0  # a curvature below 1
     # at an end of the grid, or beside an impossible (infinite) score, the lowest itself
     assert _least(np.array([1.0, 2.0, 3.0])) == 1.0
     assert _least(np.array([3.0, 2.0, 1.0])) == 1.0
@@ -78,3 +79,25 @@ def test_a_wheel_without_a_profile_is_flat() -> None:
     assert sigma2 > 0.0
     assert [(f.ok, f.why) for f in fits] == [(False, "flat_profile")] * 4
     assert all(f.gain > 0.0 and f.variance == np.inf for f in fits)
+
+
+def test_time_and_rise_above_the_onset_at_their_bounds_are_enough() -> None:
+    # a wheel exactly min_above_s above its theta and exactly min_rise_bar past it
+    # passes those tests (and is then flat, with no profile)
+    ev = _event()
+    des, p_hat = _design(OnsetParams(method="fit"), ev)
+    theta = [0.40, 0.45, 0.35, 0.50]
+    t = ev["t"][: p_hat.shape[1]]
+    step = float(t[-1] - t[0]) / (t.size - 1)
+    above = int(np.count_nonzero(p_hat[0] > 0.40)) * step
+    rise = float(p_hat[0].max()) - 0.40
+    params = OnsetParams(method="fit", min_above_s=above, min_rise_bar=rise)
+    current = des.columns(range(4), np.array(theta)[:, None]).candidates(0)
+    fits, _ = _verdicts(des, t, p_hat, theta, current, {}, params, params.p_hi_bar)
+    assert fits[0].why == "flat_profile"
+    for stricter in (
+        OnsetParams(method="fit", min_above_s=above + step, min_rise_bar=rise),
+        OnsetParams(method="fit", min_above_s=above, min_rise_bar=rise + 1e-6),
+    ):
+        fits, _ = _verdicts(des, t, p_hat, theta, current, {}, stricter, params.p_hi_bar)
+        assert fits[0].why == "too_little_above_onset"
