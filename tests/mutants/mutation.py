@@ -117,7 +117,14 @@ def run(module: str) -> dict[str, object]:
             [str(mutmut), "run", "--max-children", "1"],
             cwd=work, env=env, stdout=fh, stderr=subprocess.STDOUT, check=False,
         )  # fmt: skip
-    seconds = time.perf_counter() - t0
+    return summarize(module, time.perf_counter() - t0)
+
+
+def summarize(module: str, seconds: float) -> dict[str, object]:
+    """The summary of ``module``'s run from mutmut's record (also of a run that was
+    stopped: the mutants it did not reach are ``not_run``, and the score is of the
+    others); saved as ``out/mutation/<module>.json``."""
+    work = OUT / module
     codes = _statuses(work, module)
     killed = sorted(k for k, c in codes.items() if c in (1, 3))
     survived = sorted(k for k, c in codes.items() if c == 0)
@@ -125,9 +132,11 @@ def run(module: str) -> dict[str, object]:
     # 33 is mutmut's "no tests": none of TESTS reached the mutated function, so the
     # mutant was never run; it counts as not killed, and TESTS should be mended
     no_tests = sorted(k for k, c in codes.items() if c == 33)
-    other = sorted(k for k in codes if k not in {*killed, *survived, *timeout, *no_tests})
+    not_run = sorted(k for k, c in codes.items() if c is None)
+    other = sorted(k for k in codes if k not in {*killed, *survived, *timeout, *no_tests, *not_run})
     # a timeout is a mutant that made the tests hang or crawl: the tests noticed it
-    score = (len(killed) + len(timeout)) / len(codes) if codes else 0.0
+    ran = len(codes) - len(not_run)
+    score = (len(killed) + len(timeout)) / ran if ran else 0.0
     summary: dict[str, object] = {
         "module": f"apest/core/{module}.py",
         "mutants": len(codes),
@@ -135,6 +144,7 @@ def run(module: str) -> dict[str, object]:
         "timeout": len(timeout),
         "survived": survived,
         "no_tests": no_tests,
+        "not_run": len(not_run),
         "other": {k: codes[k] for k in other},
         "score_pct": round(100 * score, 1),
         "seconds": round(seconds),
@@ -190,13 +200,18 @@ def recheck(module: str, only: list[str] | None = None) -> dict[str, object]:
         elif rc not in (1, 3):
             raise RuntimeError(f"mutation: {name}: pytest exited {rc}")
     killed = summary["mutants"] - len(survived) - summary["timeout"] - len(timeout)
-    killed -= len(summary["other"])
+    killed -= len(summary["other"]) + summary.get("not_run", 0)
     summary.update(
         killed=killed,
         timeout=summary["timeout"] + len(timeout),
         survived=survived,
         no_tests=[],
-        score_pct=round(100 * (killed + summary["timeout"] + len(timeout)) / summary["mutants"], 1),
+        score_pct=round(
+            100
+            * (killed + summary["timeout"] + len(timeout))
+            / (summary["mutants"] - summary.get("not_run", 0)),
+            1,
+        ),
         recheck_seconds=round(time.perf_counter() - t0),
         tests=TESTS[module],
     )
@@ -216,8 +231,9 @@ def table() -> str:
             rows.append(f"| {module} | not run yet | | | | | |")
             continue
         s = json.loads(path.read_text(encoding="utf-8"))
+        run = f"{s['mutants']}" + (f" ({s['not_run']} not run)" if s.get("not_run") else "")
         rows.append(
-            f"| {module} | {s['mutants']} | {s['killed'] + s['timeout']} | {len(s['survived'])}"
+            f"| {module} | {run} | {s['killed'] + s['timeout']} | {len(s['survived'])}"
             f" | {len(s.get('no_tests', []))} | {s['score_pct']:.1f} % | {s['seconds']} s |"
         )
     return "\n".join(rows)
@@ -231,6 +247,9 @@ def main(argv: list[str] | None = None) -> int:
         "--recheck", action="store_true", help="run the last run's survivors against the tests now"
     )
     ap.add_argument("--only", action="append", help="with --recheck: mutants named with this")
+    ap.add_argument(
+        "--summarize", action="store_true", help="the summary of a run that was stopped"
+    )
     args = ap.parse_args(argv)
     if args.table:
         print(table())
@@ -241,7 +260,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     OUT.mkdir(parents=True, exist_ok=True)
     for module in args.modules or list(TESTS):
-        s = recheck(module, args.only) if args.recheck else run(module)
+        if args.summarize:  # the run's time is what mutmut's log cannot say: keep it
+            done = OUT / f"{module}.json"
+            seconds = (
+                json.loads(done.read_text(encoding="utf-8"))["seconds"] if done.exists() else 0
+            )
+            s = summarize(module, seconds)
+        else:
+            s = recheck(module, args.only) if args.recheck else run(module)
         print(
             f"{module:18} {s['score_pct']:5.1f} % of {s['mutants']} mutants killed"
             f" ({s['timeout']} by timeout), {len(s['survived'])} survived,"  # type: ignore[arg-type]
