@@ -50,7 +50,7 @@ TESTS: dict[str, list[str]] = {
     "glr": ["tests/test_glr.py"],
     "cusum": ["tests/test_cusum.py"],
     "lag": ["tests/test_lag.py"],
-    "observer": ["tests/test_observer.py"],
+    "observer": ["tests/test_observer_contract.py", "tests/test_observer.py"],
     "dequantize": ["tests/test_dequantize.py"],
     "resample": ["tests/test_resample.py"],
     "wheel": ["tests/test_wheel.py", "tests/test_estimator.py", "tests/test_tick_many.py"],
