@@ -28,6 +28,7 @@ def test_the_least_of_a_profile_by_hand() -> None:
     assert _least(np.array([1.5, 1.0, 2.5, 3.0])) == 0.9375  # its lowest at index 1
     assert _least(np.array([2.5, 1.0, 1.5])) == 0.9375  # ... and next to the end
     assert _least(np.array([1.5, 1.0, 1.25])) == 1.0 - 0.0625 / 6.0  # a curvature below 1
+    assert _least(np.array([4.0, 2.0, 3.0])) == 2.0 - 1.0 / 24.0  # a lowest SS other than 1
     # at an end of the grid, or beside an impossible (infinite) score, the lowest itself
     assert _least(np.array([1.0, 2.0, 3.0])) == 1.0
     assert _least(np.array([3.0, 2.0, 1.0])) == 1.0
