@@ -33,8 +33,8 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "out" / "mutation"
-COPY_SKIP = {".git", ".venv", ".tools", "out", "mutants", "__pycache__", ".mypy_cache",
-             ".ruff_cache", ".pytest_cache", ".hypothesis"}  # fmt: skip
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from plant import SKIP as COPY_SKIP  # noqa: E402  (what a scratch copy leaves out)
 
 #: per core module, the tests that exercise it (mutmut runs only those that reach the
 #: mutated function, out of these). Ordered: the filter and the event fit, the modules

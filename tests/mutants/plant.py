@@ -38,8 +38,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 BUGS = Path(__file__).with_name("bugs.toml")
 #: not copied into the scratch copy: environments, caches, outputs
+#: not copied: caches, environments and build outputs. ``.vmcache`` above all: the VM
+#: tests' arm64 Debian root holds sparse files, and copied whole it filled the disk
 SKIP = {".git", ".venv", ".tools", "out", "mutants", ".mutmut-cache", "__pycache__",
-        ".mypy_cache", ".ruff_cache", ".pytest_cache", ".hypothesis"}  # fmt: skip
+        ".mypy_cache", ".ruff_cache", ".pytest_cache", ".hypothesis", ".vmcache", "build",
+        "dist"}  # fmt: skip
 #: seconds one bug's tests may take (a bug that makes a loop endless is killed by it)
 TIMEOUT_S = 900
 
