@@ -419,7 +419,6 @@ def test_a_stopped_replay_leaves_the_old_output_and_no_temporary_file(
 ) -> None:
     """SIGTERM in the middle of a replay (here: waiting for standard input)."""
     import signal
-    import time
 
     old = tmp_path / "e.log"
     old.write_text("the old file\n")
@@ -433,13 +432,32 @@ def test_a_stopped_replay_leaves_the_old_output_and_no_temporary_file(
     lines = (ws / "drive.log").read_bytes().splitlines(keepends=True)
     proc.stdin.write(b"".join(lines[:2000]))
     proc.stdin.flush()
-    time.sleep(2.0)  # it reads and replays what came, writes frames, waits for more
+    _wait_until_read(proc)  # it replays what came and writes frames to its temporary file
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=60) == 143
     assert proc.stderr.read() == b""
     proc.stdin.close()
     assert old.read_text() == "the old file\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e.log"]
+
+
+def _wait_until_read(proc: subprocess.Popen[bytes], timeout: float = 120.0) -> None:
+    """Until the replay has taken every byte written to its standard input out of the
+    pipe (FIONREAD on the pipe: what is still unread), and a moment more."""
+    import fcntl
+    import struct
+    import termios
+    import time
+
+    assert proc.stdin is not None
+    deadline = time.monotonic() + timeout  # a loaded machine starts python slowly
+    buf = bytearray(4)
+    while True:
+        fcntl.ioctl(proc.stdin.fileno(), termios.FIONREAD, buf)
+        if struct.unpack("i", buf)[0] == 0:
+            break
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
 
 
 def test_an_exception_mid_replay_leaves_the_old_output(ws: Path, tmp_path: Path) -> None:
@@ -465,7 +483,6 @@ def test_an_exception_mid_replay_leaves_the_old_output(ws: Path, tmp_path: Path)
 def test_ctrl_c_ends_standard_input_and_the_replay_finishes(ws: Path, tmp_path: Path) -> None:
     import json
     import signal
-    import time
 
     out = tmp_path / "r.json"
     proc = subprocess.Popen(
@@ -478,7 +495,7 @@ def test_ctrl_c_ends_standard_input_and_the_replay_finishes(ws: Path, tmp_path: 
     lines = (ws / "drive.log").read_bytes().splitlines(keepends=True)
     proc.stdin.write(b"".join(lines[:4000]))
     proc.stdin.flush()
-    time.sleep(2.0)
+    _wait_until_read(proc)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=60) == 0, proc.stderr.read()
     assert json.loads(out.read_text())["frames"] == 4000
