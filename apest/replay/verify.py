@@ -73,6 +73,11 @@ class Matcher:
         self.matched = 0
         self.differing = 0
         self.behind_s = 0.0  # how far behind the daemon ran, at least (module doc)
+        # per frame's bytes, where the replay published it (ascending): a match is a
+        # bisection, so a recording that differs everywhere is checked in n log n
+        self.where: dict[bytes, list[int]] = {}
+        for j, d in enumerate(self.data):
+            self.where.setdefault(d, []).append(j)
         # per replay frame, the next one that differs from it (len: none)
         self.change = [len(self.data)] * len(self.data)
         for j in range(len(self.data) - 2, -1, -1):
@@ -90,16 +95,18 @@ class Matcher:
         lo = max(self.next, bisect.bisect_left(self.times, t - self.lag_s))
         if lo >= hi and hi > self.next:
             lo = hi - 1  # none in the window: the core idles, the daemon repeats its last
-        for j in range(lo, hi):
-            if self.data[j] == data:
-                self.next = j
-                self.matched += 1
-                k = self.change[j]
-                if k < len(self.times) and self.times[k] < t:  # the replay had moved on
-                    self.behind_s = max(self.behind_s, t - self.times[k])
-                return self.times[j]
-        self.differing += 1
-        return None
+        at = self.where.get(data, [])
+        i = bisect.bisect_left(at, lo)
+        if i == len(at) or at[i] >= hi:
+            self.differing += 1
+            return None
+        j = at[i]
+        self.next = j
+        self.matched += 1
+        k = self.change[j]
+        if k < len(self.times) and self.times[k] < t:  # the replay had moved on
+            self.behind_s = max(self.behind_s, t - self.times[k])
+        return self.times[j]
 
 
 @dataclass
