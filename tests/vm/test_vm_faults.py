@@ -542,16 +542,20 @@ def test_clock_step(faults: FaultRun) -> None:
     (health,) = row.events("health", m["end"][0], row.t1)
     mono_s = m["end"][0] - m["start"][0]
     print(
-        f"clock stepped +1 h and back: {health['ticks']} ticks in {health['window_s']} s "
+        f"clock stepped +1 h and back: {health['core_ticks']} core ticks in "
+        f"{health['window_s']} s "
         f"(guest monotonic {mono_s:.1f} s), overruns {health['overruns']}"
     )
-    # ticks on the monotonic clock: 100 a second, no burst after the step, no gap
-    # (the window runs from one report to the next: a little longer than the marks')
+    # the report's window is on the monotonic clock, from one report to the next: a
+    # little longer than the marks'; the wall clock's steps do not enter it
     assert mono_s - 1 <= health["window_s"] <= mono_s + 30
-    # no burst: never more than 100 a second (a daemon on the wall clock would tick an
-    # hour's worth at once, or not at all for an hour); the emulated guest, starved,
-    # makes fewer (each late tick skips the deadlines it missed)
-    assert 0.3 * 100 * health["window_s"] <= health["ticks"] <= 100 * health["window_s"] + 5
+    # the core's ticks (the tick rule, on the frames' stamps): no burst, 100 a second at
+    # most and one run of free ticks at each step (a daemon on the wall clock would run
+    # an hour's worth at once, or none for an hour); no gap: at least 30 a second over
+    # the marks' span, while the inputs flow. (``ticks`` are the loop's cycles, one or
+    # two per 20 Hz wheel-speed frame here.) Measured: 3 300 in 32.95 s.
+    ticks = health["core_ticks"]
+    assert 0.3 * 100 * mono_s <= ticks <= 100 * health["window_s"] + 100, (ticks, mono_s)
     # on the bus (candump's stamps are the wall clock: take the steps back out)
     est = row.estimates()
     t_start = m["start"][1]  # the wall clock before the step; between the steps it
