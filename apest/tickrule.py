@@ -192,17 +192,22 @@ class TickRule:
         """:meth:`before` and :meth:`after` for each of a block of input frames.
 
         Returns the ticks' times and, per tick, the position of the frame it runs
-        before: exactly what the frame-by-frame calls give. Runs of frames whose
-        stamps do not fall are done as arrays; the first frame of each run (a
-        reordered frame, a clock step) goes through :meth:`before` itself.
+        before: exactly what the frame-by-frame calls give. A frame stamped before
+        an earlier one (reordered on the bus, or logged from two interfaces) runs no
+        tick: every tick before the latest stamp has run. Unless it is an anchor or
+        a clock step, it changes nothing, and the runs are done as arrays on the
+        stamps' running maximum. The first frame of each run (the block's, a fallen
+        anchor, a clock step) goes through :meth:`before` and :meth:`after` itself.
         """
         n = len(t)
         ticks: list[FloatArray] = []
         bounds: list[IntArray] = []
-        falls = np.flatnonzero(t[1:] < t[:-1]) + 1
-        for a, b in zip([0, *falls.tolist()], [*falls.tolist(), n], strict=True):
-            if a == b:
-                continue
+        if n == 0:
+            return np.zeros(0), np.zeros(0, dtype=np.int64)
+        before_max = np.maximum.accumulate(np.concatenate(([self.t_max], t[:-1])))
+        split = (t < before_max) & (anchor | (t < before_max - STEP_BACK_S))
+        cuts = (np.flatnonzero(split[1:]) + 1).tolist()
+        for a, b in zip([0, *cuts], [*cuts, n], strict=True):
             ta = float(t[a])
             due = self.before(ta)  # the run's first frame: the scalar rules
             if due:
@@ -210,7 +215,11 @@ class TickRule:
                 bounds.append(np.full(len(due), a, dtype=np.int64))
             self.after(ta, bool(anchor[a]))
             if b - a > 1:
-                run_t, run_b = self._run(t[a + 1 : b], anchor[a + 1 : b])
+                # a fallen frame inside the run is no anchor: the run's own running
+                # maximum (from its first frame: a fallen anchor's ticks may lie below
+                # earlier stamps) places every tick as the frame's stamp would
+                upto = np.maximum.accumulate(t[a:b])
+                run_t, run_b = self._run(upto[1:], anchor[a + 1 : b])
                 ticks.append(run_t)
                 bounds.append(run_b + (a + 1))
         if not ticks:
