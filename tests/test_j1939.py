@@ -268,10 +268,10 @@ def _replay(log: Path, report: Path, config: Path | None = None) -> dict[str, An
     return json.loads(report.read_text())
 
 
-def _outcome(report: dict[str, Any], digits: int = 6) -> dict[str, Any]:
+def _outcome(report: dict[str, Any]) -> dict[str, Any]:
     return {
         w: (
-            round(r["estimate_bar"], digits),
+            r["estimate_bar"],
             r["state"],
             [round(o["pressure_bar"], 6) for o in r["observations"]],
             [e["reason"] for e in r["rejected_events"]],
@@ -298,15 +298,16 @@ def drive(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 def test_j1939_drive_gives_the_same_report_as_the_apest_layout(drive: dict[str, Any]) -> None:
     tmp = drive["tmp"]
     ours = _replay(drive["j1939"], tmp / "j.json", drive["config"])
-    ref = _replay(drive["apest"], tmp / "a.json")
+    # J1939 has no wheel torque or torque loss (the preset leaves them unset), so the
+    # apest layout is replayed without them too: the same inputs, the same report
+    same_inputs = tmp / "no_torque.toml"
+    same_inputs.write_text('[inputs]\nwheel_torque = ""\ntorque_loss = ""\n')
+    ref = _replay(drive["apest"], tmp / "a.json", same_inputs)
     assert ours["bad_lines"] == 0
     assert ours["never_seen_messages"] == []
     assert ours["decode"]["unknown_id"] > 0  # the unrelated traffic was there and ignored
     assert ours["decode"]["out_of_range"] == 0 and ours["decode"]["short_dlc"] == 0
-    # the slope travels at SSI's resolution (0.0035 %, not 0.01 %) and the driver's
-    # messages at 10 Hz, so the fits' inputs are not bit for bit the same: the estimates
-    # differ below 0.001 bar (measured: 2e-5 on RR), what the bus carries is the same
-    assert _outcome(ours, 3) == _outcome(ref, 3)
+    assert _outcome(ours) == _outcome(ref)
     reasons = {r for w in _outcome(ours).values() for r in w[3]}
     assert "retarder_active" in reasons
 
