@@ -533,9 +533,12 @@ cp -a {state_dir}/. {out}/state/ 2>/dev/null || true
         after = [e for e in estimates[wheel] if e.t > kill_t]
         assert before and after, f"{wheel}: no estimates on one side of the kill"
         first_after = after[0]
-        # the restarted daemon starts from the saved state, not from scratch
-        assert first_after.count >= before[-1].count, (wheel, before[-1], first_after)
-        assert first_after.pressure == pytest.approx(before[-1].pressure, abs=0.02, rel=0.05)
+        # the restarted daemon starts from the saved state, not from scratch: the drive
+        # paused before the kill, so what it saved is what it last sent, exactly
+        assert (first_after.count, first_after.pressure) == (
+            before[-1].count,
+            before[-1].pressure,
+        ), (wheel, before[-1], first_after)
         assert first_after.count == 0 or first_after.state != 0, (wheel, first_after)
         # the last estimate while the drive still played agrees with its count
         live = [e for e in after if e.t <= last_input_t and e.state != 3]
