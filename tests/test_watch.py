@@ -200,7 +200,8 @@ def test_ctrl_c_stops_it_quietly(tmp_path: Path) -> None:
     os.close(slave)
     seen = b""
     deadline = time.monotonic() + 120  # a loaded machine imports slowly
-    while b"waiting for apest's frames" not in seen:
+    # The pseudo-terminal hands the screen over in pieces: wait for its last line too.
+    while b"waiting for apest's frames" not in seen or b"Ctrl-C stops" not in seen:
         assert time.monotonic() < deadline and proc.poll() is None, seen
         if select.select([master], [], [], 0.5)[0]:
             seen += os.read(master, 4096)
@@ -208,4 +209,4 @@ def test_ctrl_c_stops_it_quietly(tmp_path: Path) -> None:
     _, err = proc.communicate(timeout=60)
     os.close(master)
     assert proc.returncode == 0, err
-    assert err == b"" and b"Ctrl-C stops" in seen
+    assert err == b""
