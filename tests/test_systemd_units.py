@@ -114,6 +114,7 @@ def test_unit_promises() -> None:
     assert one["Restart"] == "on-failure"
     assert int(one["WatchdogSec"]) > 0
     assert one["StateDirectory"] == "apest" and one["ConfigurationDirectory"] == "apest"
+    assert one["CacheDirectory"] == "apest"  # the DBC layout cache (apest/io/layout.py)
     assert one["DynamicUser"] == "yes" and one["NoNewPrivileges"] == "yes"
     assert one["CapabilityBoundingSet"] == ""
     assert one["ProtectSystem"] == "strict"

@@ -56,6 +56,7 @@ from typing import Any
 from apest import logsetup
 from apest.config import BUILTIN_DBC, Config, ConfigError, unit_factor
 from apest.core.inputs import InputName
+from apest.io.layout import DbcLayout, LayoutError, read_dbc
 
 NAN = math.nan
 INF = math.inf
@@ -257,8 +258,9 @@ def compile_signal(
     factor: float = 1.0,
     unit: str | None = None,
 ) -> CompiledSignal:
-    """Compile a cantools signal of ``message`` (its length and multiplexers; None: a
-    classic 8-byte frame, no multiplexing). ``j1939``: apply the J1939 no-value codes."""
+    """Compile a signal of ``message`` (a DBC layout's or cantools'; its length and
+    multiplexers; None: a classic 8-byte frame, no multiplexing). ``j1939``: apply the
+    J1939 no-value codes."""
     frame_bytes = int(message.length) if message is not None else 8
     where = f"signal {sig.name}" + (f" of {message.name}" if message is not None else "")
     start = _position(sig, frame_bytes)
@@ -311,17 +313,26 @@ def compile_signal(
 
 @dataclass
 class DbcFile:
-    """One loaded DBC, what it says about itself, and the quirks cantools tolerated."""
+    """One DBC's layout (:mod:`apest.io.layout`, cached) and what it says about itself."""
 
     path: Path
-    db: Any
-    #: ``BA_ "ProtocolType" "J1939"`` or a message with ``VFrameFormat`` J1939PG
-    declares_j1939: bool
-    #: every message has a 29-bit id (apest's own DBCs, most truck DBCs)
-    all_extended: bool
-    #: message name -> what cantools' strict check says about it (overlaps, ...)
-    quirks: dict[str, str]
+    db: DbcLayout
     warned: set[str] = field(default_factory=set)
+
+    @property
+    def declares_j1939(self) -> bool:
+        """``BA_ "ProtocolType" "J1939"`` or a message with ``VFrameFormat`` J1939PG."""
+        return self.db.declares_j1939
+
+    @property
+    def all_extended(self) -> bool:
+        """Every message has a 29-bit id (apest's own DBCs, most truck DBCs)."""
+        return self.db.all_extended
+
+    @property
+    def quirks(self) -> dict[str, str]:
+        """Message name -> what cantools' strict check says about it (overlaps, ...)."""
+        return self.db.quirks
 
     def is_j1939(self, semantics: str) -> bool:
         """Whether J1939's no-value codes apply to this file's signals."""
@@ -332,32 +343,16 @@ class DbcFile:
 
 @functools.lru_cache(maxsize=32)
 def _load(path: str, _mtime_ns: int, _size: int) -> DbcFile:
-    import cantools
-
     try:
-        db: Any = cantools.database.load_file(path, strict=False)
-    except FileNotFoundError:
-        raise ConfigError(f"DBC file not found: {path}") from None
-    except Exception as exc:  # cantools raises many types for a bad file
-        raise ConfigError(f"cannot load DBC {path}: {exc}") from None
-    quirks: dict[str, str] = {}
-    for msg in db.messages:
-        try:
-            msg.refresh(strict=True)
-        except Exception as exc:  # cantools.database.Error: overlaps, signals too long
-            quirks[msg.name] = str(exc)
-            msg.refresh(strict=False)
-    attrs = getattr(getattr(db, "dbc", None), "attributes", None) or {}
-    protocol = attrs.get("ProtocolType")
-    declared = (protocol is not None and str(protocol.value).upper() == "J1939") or any(
-        m.protocol == "j1939" for m in db.messages
-    )
-    all_ext = bool(db.messages) and all(m.is_extended_frame for m in db.messages)
-    return DbcFile(Path(path), db, declared, all_ext, quirks)
+        return DbcFile(Path(path), read_dbc(path))
+    except LayoutError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def load_dbc_file(path: str | Path) -> DbcFile:
-    """Load a DBC leniently (cached per file and version; quirks kept, not fatal)."""
+    """Load a DBC's layout leniently (quirks kept, not fatal), from the layout cache
+    when it holds this file's (:mod:`apest.io.layout`); cached per file and version in
+    the process too."""
     try:
         st = Path(path).stat()
     except FileNotFoundError:
@@ -367,9 +362,26 @@ def load_dbc_file(path: str | Path) -> DbcFile:
     return _load(str(path), st.st_mtime_ns, st.st_size)
 
 
+@functools.lru_cache(maxsize=32)
+def _cantools(path: str, _mtime_ns: int, _size: int) -> Any:
+    import cantools
+
+    try:
+        return cantools.database.load_file(path, strict=False)
+    except Exception as exc:  # cantools raises many types for a bad file
+        raise ConfigError(f"cannot load DBC {path}: {exc}") from None
+
+
 def load_dbc(path: Any) -> Any:
-    """The cantools database of a DBC file (:func:`load_dbc_file`)."""
-    return load_dbc_file(path).db
+    """The cantools database of a DBC file (for encoding and decoding whole messages
+    by cantools; apest's own decoding needs only :func:`load_dbc_file`'s layout)."""
+    try:
+        st = Path(path).stat()
+    except FileNotFoundError:
+        raise ConfigError(f"DBC file not found: {path}") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot load DBC {path}: {exc.strerror or exc}") from None
+    return _cantools(str(path), st.st_mtime_ns, st.st_size)
 
 
 def _config_key(store_name: str) -> str:
@@ -727,7 +739,7 @@ class OutputEncoder:
     """apest's own frames from dbc/apest.dbc: per-wheel estimates and the status."""
 
     def __init__(self, config: Config, wheels: Iterable[str]) -> None:
-        db = load_dbc(BUILTIN_DBC)
+        db = load_dbc_file(BUILTIN_DBC).db
         prio, sa = config.can.output_priority, config.can.output_source_address
         self.estimates: dict[str, tuple[int, int, dict[str, CompiledSignal]]] = {}
         for w in wheels:
