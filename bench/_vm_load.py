@@ -11,7 +11,10 @@ window), samples the daemon's utime+stime (/proc/PID/stat) and VmRSS every
 ``sample`` s for ``duration`` s, sends SIGUSR1 again (the ``health`` report of the
 window: tick p50/p99/max, overruns) and stops everything. Latency is read from
 candump's kernel stamps: each APEST_EstimateRR frame against the last input frame
-(EBS_Vehicle, the last of a bus cycle) before it.
+(EBS_Vehicle, the last of a bus cycle) before it. candump's and canplayer's CPU are
+sampled with apest's: C programs on the same traffic in the same guest, the floor
+apest's CPU is given against (``apest_over_candump``), a ratio that holds across
+machines where the emulated figures do not.
 
 TCG emulates the CPU: the raw CPU figure is the emulated guest's; ``cpu_pct_scaled``
 divides it by the guest's speed factor (guest loop time / host loop time).
@@ -20,6 +23,7 @@ divides it by the guest's speed factor (guest loop time / host loop time).
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import statistics
@@ -103,9 +107,9 @@ measure() {{
     sleep {WARMUP_S}
     kill -USR1 $pid
     date +%s.%N > $dir/window-start.txt
-    sample $pid $dir
+    sample $pid $dir $player
     for i in $(seq 1 $n); do
-        sleep {sample}; sample $pid $dir; echo "bench: $label sample $i/$n"
+        sleep {sample}; sample $pid $dir $player; echo "bench: $label sample $i/$n"
     done
     kill -USR1 $pid
     date +%s.%N > $dir/window-end.txt
@@ -122,10 +126,13 @@ measure() {{
     echo "$rc" > $dir/daemon-rc.txt
     echo "bench: $label: apest exited $rc"
 }}
-sample() {{
-    echo "$(cut -d' ' -f1 /proc/uptime) $(date +%s.%N) \\
-$(cut -d')' -f2 /proc/$1/stat | awk '{{print $12, $13}}') \\
-$(awk '/^VmRSS/ {{print $2}}' /proc/$1/status)" >> $2/samples.txt
+cputimes() {{  # utime and stime of a process, in clock ticks
+    cut -d')' -f2 /proc/$1/stat | awk '{{print $12, $13}}'
+}}
+sample() {{  # apest's CPU and RSS, then candump's and canplayer's CPU (the C floor)
+    echo "$(cut -d' ' -f1 /proc/uptime) $(date +%s.%N) $(cputimes $1) \\
+$(awk '/^VmRSS/ {{print $2}}' /proc/$1/status) $(cputimes $CANDUMP_PID) $(cputimes $3)" \\
+        >> $2/samples.txt
 }}
 {joined}
 cat /proc/loadavg > {out}/guest-loadavg.txt
@@ -231,6 +238,14 @@ def _run_figures(
     rss = [int(r[4]) / 1024 for r in rows]
     span = up[-1] - up[0]
     cpu_raw = 100 * (cpu[-1] - cpu[0]) / span
+    # candump (every frame on vcan0 received, formatted and written) and canplayer (the
+    # inputs read and sent): C programs on the same traffic in the same guest, so the
+    # ratio to them holds across machines where absolute figures do not
+    floor: dict[str, float] = {}
+    if all(len(r) >= 9 for r in rows):
+        for name, col in (("candump", 5), ("canplayer", 7)):
+            ticks = [int(r[col]) + int(r[col + 1]) for r in rows]
+            floor[name] = 100 * (ticks[-1] - ticks[0]) / tck / span
     per_sample = [
         round(100 * (cpu[i + 1] - cpu[i]) / (up[i + 1] - up[i]), 2) for i in range(len(up) - 1)
     ]
@@ -281,6 +296,11 @@ def _run_figures(
         "cpu_pct_at_100hz_raw": round(per_cycle, 2),
         "cpu_pct_at_100hz_scaled": round(per_cycle / factor, 3),
         "cpu_pct_per_sample": per_sample,
+        "candump_cpu_pct_raw": round(floor.get("candump", math.nan), 3),
+        "canplayer_cpu_pct_raw": round(floor.get("canplayer", math.nan), 3),
+        "apest_over_candump": round(cpu_raw / floor["candump"], 1)
+        if floor.get("candump")
+        else None,
         "rss_mb_start": round(rss[0], 1),
         "rss_mb_end": round(rss[-1], 1),
         "rss_mb_max": round(max(rss), 1),

@@ -376,6 +376,7 @@ TARGETS = {
     "cpu_pct_daemon_threads": "<= 1",
     "cpu_pct_raw": "(emulated)",
     "cpu_pct_scaled": "<= 1",
+    "apest_over_candump": "(C floor: candump's CPU on the same bus)",
     "rss_mb_max": "<= 60",
     "rss_mb_per_hour": "~ 0",
     "tick_ms_p99": "<= 1",
