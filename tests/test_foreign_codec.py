@@ -28,6 +28,7 @@ from apest.io.codec import (
     InputDecoder,
     MessageDecoder,
     compile_signal,
+    decode_plain,
     invalid_label,
     load_dbc_file,
 )
@@ -158,6 +159,25 @@ def test_random_layouts_decode_as_cantools(
                 assert v != v, (s.name, data.hex())
             else:
                 assert _same(v, want), (s.name, data.hex())
+    # the streaming decoder's inlined loop (decode_plain): bit for bit each plain
+    # signal's own decode, with J1939's no-value codes and without, and its counts
+    for j1939 in (False, True):
+        sigs = [compile_signal(s, msg, j1939=j1939) for s in msg.signals]
+        fields = MessageDecoder.of("M", length, list(enumerate(sigs))).plain
+        assert [f.slot for f in fields] == [
+            i for i, c in enumerate(sigs) if not (c.motorola or c.mux or c.float_bits)
+        ]
+        for data in frames:
+            frame = int.from_bytes(data, "little")
+            values, times = [-1.0] * len(sigs), [-1.0] * len(sigs)
+            missing, oor = decode_plain(fields, frame, 7.0, values, times)
+            want = {f.slot: sigs[f.slot].decode(frame) for f in fields}
+            for i, w in want.items():
+                assert values[i] == w or (values[i] != values[i] and w != w), (i, data.hex())
+                assert times[i] == 7.0
+            ranges = [sigs[i].in_range(frame) for i in want]
+            assert oor == (not all(ranges))
+            assert missing == sum(w != w and r for w, r in zip(want.values(), ranges, strict=True))
     # the array rules: bit for bit the scalar ones, classic frames
     if length > 8:
         return  # CAN FD: the streaming path's (bulkdecode takes 8 bytes)

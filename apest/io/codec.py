@@ -51,7 +51,7 @@ import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from apest import logsetup
 from apest.config import BUILTIN_DBC, Config, ConfigError, unit_factor
@@ -398,6 +398,65 @@ def role_label(store_name: str) -> str:
     return store_name if name.wheel is None else f"{name.wheel} {name.kind}"
 
 
+class PlainField(NamedTuple):
+    """A plain signal's constants (Intel, not multiplexed, an integer field), which
+    :meth:`InputDecoder.decode_message` unpacks in its loop instead of calling
+    :meth:`CompiledSignal.decode`: the same arithmetic, a third less of the frame's
+    decode time (most signals of most DBCs are plain)."""
+
+    slot: int  # the index in the signal store
+    start: int
+    mask: int
+    sign_bit: int  # 0: unsigned
+    no_value: int  # unsigned: raw values from this up; signed: this raw only
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    factor: float
+    invalid: frozenset[int]
+
+    @classmethod
+    def of(cls, index: int, s: CompiledSignal) -> PlainField:
+        sign_bit = 1 << (s.length - 1) if s.signed else 0
+        return cls(index, s.start, (1 << s.length) - 1, sign_bit, s.no_value_from, s.scale,
+                   s.offset, s.minimum, s.maximum, s.factor, s.invalid)  # fmt: skip
+
+
+def decode_plain(
+    fields: tuple[PlainField, ...], frame: int, t: float, values: list[float], times: list[float]
+) -> tuple[int, bool]:
+    """:meth:`CompiledSignal.decode` of each plain field of ``frame`` into the store
+    lists, inlined; returns how many had no value and whether any was out of range."""
+    missing = 0
+    oor = False
+    for i, start, mask, sign_bit, no_value, scale, offset, lo, hi, factor, invalid in fields:
+        raw = (frame >> start) & mask
+        times[i] = t
+        if sign_bit:
+            if raw == no_value:
+                values[i] = NAN
+                missing += 1
+                continue
+            if raw & sign_bit:
+                raw -= sign_bit << 1
+        elif raw >= no_value:
+            values[i] = NAN
+            missing += 1
+            continue
+        if invalid and raw in invalid:
+            values[i] = NAN
+            missing += 1
+            continue
+        v = raw * scale + offset
+        if v < lo or v > hi:
+            values[i] = NAN
+            oor = True
+        else:
+            values[i] = v * factor if factor != 1.0 else v
+    return missing, oor
+
+
 @dataclass(frozen=True, slots=True)
 class MessageDecoder:
     """Where one input message's configured signals go in the signal store."""
@@ -410,7 +469,7 @@ class MessageDecoder:
     #: any signal (or multiplexer) reads the frame big-endian
     big: bool = False
     #: the targets as the scalar decoder runs them: plain Intel ones, then the others
-    plain: tuple[tuple[int, CompiledSignal], ...] = ()
+    plain: tuple[PlainField, ...] = ()
     special: tuple[tuple[int, CompiledSignal], ...] = ()
     #: a CAN FD message (the DBC says so, or it is longer than 8 bytes): only CAN FD
     #: frames carry it, and a CAN FD frame carries no classic message
@@ -427,8 +486,9 @@ class MessageDecoder:
         fd: bool = False,
     ) -> MessageDecoder:
         ts = tuple(targets)
-        plain = tuple((i, s) for i, s in ts if not s.motorola and not s.mux and not s.float_bits)
-        special = tuple(t for t in ts if t not in plain)
+        is_plain = [not s.motorola and not s.mux and not s.float_bits for _, s in ts]
+        plain = tuple(PlainField.of(i, s) for (i, s), p in zip(ts, is_plain, strict=True) if p)
+        special = tuple(t for t, p in zip(ts, is_plain, strict=True) if not p)
         big = any(s.motorola or any(m.motorola for m, _ in s.mux) for _, s in ts)
         return cls(name, length, ts, frame_id, extended, big, plain, special, fd or length > 8)
 
@@ -691,15 +751,11 @@ class InputDecoder:
         self.seen[dec.name] += 1
         frame = int.from_bytes(data, "little")
         problem = None
-        for i, sig in dec.plain:
-            v = sig.decode(frame)
-            if v != v:
-                if not sig.in_range(frame):
-                    problem = "out_of_range"
-                else:
-                    c.missing_values += 1
-            values[i] = v
-            times[i] = t
+        missing, oor = decode_plain(dec.plain, frame, t, values, times)
+        if missing:
+            c.missing_values += missing
+        if oor:
+            problem = "out_of_range"
         if dec.special:
             be = int.from_bytes(data[: dec.length], "big") if dec.big else 0
             for i, sig in dec.special:
