@@ -158,6 +158,8 @@ def test_an_edited_dbc_is_read_again(edges: Path, tmp_path: Path) -> None:
 
 def _damage(cached: Path, how: str) -> None:
     doc = json.loads(cached.read_text())
+    # a file that were trusted would also give a wrong id
+    doc["layout"]["messages"][-1]["frame_id"] += 1
     if how == "version":
         doc["apest"] = "0.0.0-other"
     elif how == "format":
