@@ -136,10 +136,12 @@ def _peaks(t: FloatArray, level: FloatArray, step: float, rec: FloatArray) -> No
         if i + 2 < change.size and not rising[i + 2] and anchor_t[i + 2] > anchor_t[i + 1]:
             s_down = step / float(anchor_t[i + 2] - anchor_t[i + 1])
         base, ts = float(level[a]), t[a:b]
-        top = np.minimum(
-            base + 0.5 * step,
-            np.minimum(base + s_up * (ts - anchor_t[i]), base + s_down * (anchor_t[i + 1] - ts)),
-        )
+        # where a time repeats at the peak's edge, a sample lies at its crossing: an
+        # unknown slope times 0 is NaN there, and np.fmin passes over it (that side,
+        # unknown, does not limit the top)
+        with np.errstate(invalid="ignore"):
+            up, down = base + s_up * (ts - anchor_t[i]), base + s_down * (anchor_t[i + 1] - ts)
+        top = np.fmin(base + 0.5 * step, np.fmin(up, down))
         rec[a:b] = np.clip(np.maximum(rec[a:b], top), base, base + step * (1.0 - 1e-6))
 
 
