@@ -1,11 +1,10 @@
-"""Inputs onto the tick (apest.core.resample): the block form is the streaming one, bit for bit;
-a replay with ``can.resample = "linear"`` gives the same report in bulk and streaming."""
+"""Inputs onto the tick (apest.core.resample): the block form is the streaming one, bit for bit,
+and the streaming one's values by hand (the replays with ``can.resample = "linear"`` are in
+tests/test_resample_replay.py: too slow for each of mutmut's mutants)."""
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,8 +14,6 @@ from hypothesis import strategies as st
 
 from apest.config import ConfigError, parse_config
 from apest.core.resample import BlockState, Resampler, resample_block
-from apest.replay.bulk import fast_replay_log
-from apest.replay.streaming import replay_log
 
 
 @st.composite
@@ -100,45 +97,56 @@ def test_interpolation_is_the_line_between_the_samples_around_the_tick() -> None
     assert v == [20.0, 20.0] and t == [0.2, 0.2]
 
 
-@pytest.fixture(scope="module")
-def coach20(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    import foreign_layout  # tests/ helpers
-    import synthlog
-
-    tmp = tmp_path_factory.mktemp("resample")
-    src = tmp / "apest.log"
-    synthlog.write(src, synthlog.Drive(events=3))
-    dst = tmp / "coach20.log"
-    foreign_layout.reencode(src, dst, speed_every=5)
-    return dst
-
-
-@pytest.mark.parametrize("chunk", [777, 1 << 20])
-def test_linear_replay_bulk_equals_streaming(coach20: Path, chunk: int) -> None:
-    import foreign_layout
-
-    cfg = parse_config(foreign_layout.config_text().replace("[can]", '[can]\nresample = "linear"'))
-    a = replay_log(coach20, cfg).report
-    b = fast_replay_log(coach20, cfg, chunk_bytes=chunk).report
-    assert json.dumps(a) == json.dumps(b)
-    assert sum(len(w["observations"]) for w in a["wheels"].values()) >= 4
-
-
-def test_linear_replay_keeps_the_rows_a_20_hz_hold_loses(coach20: Path) -> None:
-    """Held, a 20 Hz speed gives the event fit a fifth of the rows; interpolated, all."""
-    import foreign_layout
-
-    base = foreign_layout.config_text()
-    held = fast_replay_log(coach20, parse_config(base)).report
-    lin = parse_config(base.replace("[can]", '[can]\nresample = "linear"'))
-    linear = fast_replay_log(coach20, lin).report
-    n_held = sum(len(w["observations"]) for w in held["wheels"].values())
-    n_linear = sum(len(w["observations"]) for w in linear["wheels"].values())
-    assert n_linear >= n_held
-
-
 def test_resample_delay_is_checked() -> None:
     with pytest.raises(ConfigError, match=r"can\.resample_delay_s = 0\.0: must be between"):
         parse_config("[can]\nresample_delay_s = 0.0\n")
     with pytest.raises(ConfigError, match=r'can\.resample = "cubic"'):
         parse_config('[can]\nresample = "cubic"\n')
+
+
+def test_an_input_with_nothing_pending_does_not_stop_the_others() -> None:
+    """An input no sample has reached yet reads NaN at time -inf; the inputs after it
+    are filled all the same (held, and interpolated at tau)."""
+    r = Resampler(3, [False, True, False], delay_s=0.0)
+    for k in range(3):
+        r.push(1, 0.1 * k, 10.0 * k)
+        r.push(2, 0.1 * k, 10.0 * k)
+    v, t = [0.0] * 3, [0.0] * 3
+    r.fill(0.15, v, t)
+    assert math.isnan(v[0]) and t[0] == -math.inf
+    assert v[1] == pytest.approx(15.0) and t[1] == 0.15
+    assert v[2] == 10.0 and t[2] == 0.1
+
+
+def test_state_is_the_held_sample_and_the_pending_ones_and_carries_on() -> None:
+    """state() is the held sample and the samples arrived after it, as copies; a
+    resampler given it by set_state() goes on exactly as the one it came from."""
+    r = Resampler(1, [True], delay_s=0.0)
+    for stamp, value in ((0.0, 1.0), (0.1, 2.0), (0.2, 4.0), (0.3, 8.0)):
+        r.push(0, stamp, value)
+    v, t = [0.0], [0.0]
+    r.fill(0.15, v, t)
+    assert r.state(0) == (0.1, 2.0, [0.2, 0.3], [4.0, 8.0])
+    snapshot = r.state(0)
+    snapshot[2].append(9.0)  # copies: the resampler's own samples stay as they are
+    snapshot[3].append(9.0)
+    assert r.state(0) == (0.1, 2.0, [0.2, 0.3], [4.0, 8.0])
+    twin = Resampler(1, [True], delay_s=0.0)
+    twin.set_state(0, *r.state(0))
+    for tau in (0.25, 0.3, 0.5):
+        a_v, a_t, b_v, b_t = [0.0], [0.0], [0.0], [0.0]
+        r.fill(tau, a_v, a_t)
+        twin.fill(tau, b_v, b_t)
+        assert (a_v, a_t) == (b_v, b_t)
+    assert r.state(0) == twin.state(0) == (0.3, 8.0, [], [])
+
+
+def test_a_state_with_stamps_out_of_order_is_searched_in_arrival_order() -> None:
+    """Pending samples whose stamps fall (a bus that reorders) given by set_state(): the
+    value is the latest-arrived sample stamped by tau, not a search of sorted stamps."""
+    r = Resampler(1, [False], delay_s=0.0)
+    r.set_state(0, -math.inf, math.nan, [0.3, 0.1], [5.0, 7.0])
+    v, t = [0.0], [0.0]
+    r.fill(0.2, v, t)
+    assert (v, t) == ([7.0], [0.1])
+    assert r.state(0) == (0.1, 7.0, [], [])
