@@ -1,46 +1,27 @@
 """Inputs onto the tick (apest.core.resample): the block form is the streaming one, bit for bit,
-and the streaming one's values by hand (the replays with ``can.resample = "linear"`` are in
-tests/test_resample_replay.py: too slow for each of mutmut's mutants)."""
+and the streaming one's values by hand. Hypothesis' search of streams and the replays with
+``can.resample = "linear"`` are in tests/test_resample_slow.py: too slow to run for each of
+mutmut's mutants (tests/mutants/mutation.py runs this file)."""
 
 from __future__ import annotations
 
 import math
-from typing import Any
+import random
+from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from apest.config import ConfigError, parse_config
-from apest.core.resample import BlockState, Resampler, resample_block
+from apest.core.resample import BlockState, Resampler, place, resample_block
 
 
-@st.composite
-def streams(draw: Any) -> tuple[list[tuple[str, float, float]], list[int]]:
-    """Frames and ticks interleaved: ("s", stamp, value) or ("t", tick time, 0); and
-    where the stream is cut into blocks."""
-    n = draw(st.integers(1, 60))
-    items: list[tuple[str, float, float]] = []
-    clock = 0.0
-    for _ in range(n):
-        if draw(st.booleans()):
-            clock += draw(st.sampled_from([0.0, 0.004, 0.01, 0.02, 0.05]))
-            items.append(("t", clock, 0.0))
-        else:
-            jitter = draw(st.sampled_from([0.0, 0.0, -0.001, 0.003, -0.03, 0.07]))
-            value = draw(st.one_of(st.floats(-100, 100), st.just(math.nan)))
-            items.append(("s", clock + jitter, value))
-    cuts = sorted(draw(st.lists(st.integers(0, len(items)), max_size=4)))
-    return items, cuts
-
-
-@settings(max_examples=300, deadline=None)
-@given(stream=streams(), delay=st.sampled_from([0.0, 0.01, 0.06]), linear=st.booleans())
-def test_block_form_equals_sample_by_sample(
-    stream: tuple[list[tuple[str, float, float]], list[int]], delay: float, linear: bool
+def _block_form_equals_sample_by_sample(
+    items: list[tuple[str, float, float]], cuts: list[int], delay: float, linear: bool
 ) -> None:
-    items, cuts = stream
+    """The stream fed to a Resampler sample by sample, and cut into blocks for
+    resample_block (with the block's searches done by it and handed to it by place):
+    the same values and times at every tick, bit for bit."""
     r = Resampler(1, [linear], delay)
     want_v: list[float] = []
     want_t: list[float] = []
@@ -65,21 +46,44 @@ def test_block_form_equals_sample_by_sample(
             else:
                 ticks.append(x)
                 bounds.append(seen)
-        vals, times = resample_block(
-            state,
-            np.arange(len(frames), dtype=np.int64),
-            np.array([f[0] for f in frames]),
-            np.array([f[1] for f in frames]),
-            np.array(bounds, dtype=np.int64),
-            np.array(ticks) - delay,
-            linear,
-        )
+        arrived = np.arange(len(frames), dtype=np.int64)
+        stamps = np.array([f[0] for f in frames])
+        args = (np.array([f[1] for f in frames]), np.array(bounds, dtype=np.int64))
+        tau = np.array(ticks) - delay
+        twin = replace(state)
+        placed = place(arrived, stamps, args[1], tau)
+        vals, times = resample_block(state, arrived, stamps, *args, tau, linear)
+        twin_vals, twin_times = resample_block(twin, arrived, stamps, *args, tau, linear, placed)
+        assert np.array_equal(vals, twin_vals, equal_nan=True)
+        assert np.array_equal(times, twin_times)
         got_v.extend(vals.tolist())
         got_t.extend(times.tolist())
     assert len(got_v) == len(want_v)
     for a_, b_ in zip(got_v, want_v, strict=True):
         assert a_ == b_ or (a_ != a_ and b_ != b_)
     assert got_t == want_t
+
+
+def test_block_form_equals_sample_by_sample_on_many_streams() -> None:
+    """600 streams drawn as test_resample_slow.py's Hypothesis strategy draws them, from
+    a seeded generator: ten times its examples in a third of its time (it spends most
+    of its own on drawing), which matters to mutmut (it runs them for each mutant)."""
+    rng = random.Random(26)
+    for _ in range(600):
+        items: list[tuple[str, float, float]] = []
+        clock = 0.0
+        for _ in range(rng.randint(1, 60)):
+            if rng.random() < 0.5:
+                clock += rng.choice([0.0, 0.004, 0.01, 0.02, 0.05])
+                items.append(("t", clock, 0.0))
+            else:
+                jitter = rng.choice([0.0, 0.0, -0.001, 0.003, -0.03, 0.07])
+                value = rng.uniform(-100.0, 100.0) if rng.random() < 0.9 else math.nan
+                items.append(("s", clock + jitter, value))
+        cuts = sorted(rng.randint(0, len(items)) for _ in range(rng.randint(0, 4)))
+        _block_form_equals_sample_by_sample(
+            items, cuts, rng.choice([0.0, 0.01, 0.06]), rng.random() < 0.5
+        )
 
 
 def test_interpolation_is_the_line_between_the_samples_around_the_tick() -> None:
