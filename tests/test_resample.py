@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import random
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -16,52 +17,53 @@ from apest.config import ConfigError, parse_config
 from apest.core.resample import BlockState, Resampler, place, resample_block
 
 
+def _same(a: list[float], b: list[float]) -> bool:
+    """Bit for bit, NaN for NaN."""
+    pairs = zip(a, b, strict=True) if len(a) == len(b) else None
+    return pairs is not None and all(x == y or (x != x and y != y) for x, y in pairs)
+
+
 def _block_form_equals_sample_by_sample(
     items: list[tuple[str, float, float]], cuts: list[int], delay: float, linear: bool
 ) -> None:
     """The stream fed to a Resampler sample by sample, and cut into blocks for
     resample_block (with the block's searches done by it and handed to it by place):
-    the same values and times at every tick, bit for bit."""
+    the same values and times at every tick, bit for bit, with no warning, and at each
+    block's end the same state (what the bulk replay hands the streaming one)."""
     r = Resampler(1, [linear], delay)
-    want_v: list[float] = []
-    want_t: list[float] = []
     v, t = [0.0], [0.0]
-    for kind, x, value in items:
-        if kind == "s":
-            r.push(0, x, value)
-        else:
-            r.fill(x - delay, v, t)
-            want_v.append(v[0])
-            want_t.append(t[0])
     state = BlockState()
-    got_v: list[float] = []
-    got_t: list[float] = []
-    for a, b in zip([0, *cuts], [*cuts, len(items)], strict=True):
-        block = items[a:b]
-        frames = [(x, value) for kind, x, value in block if kind == "s"]
-        ticks, bounds, seen = [], [], 0
-        for kind, x, _ in block:
-            if kind == "s":
-                seen += 1
-            else:
-                ticks.append(x)
-                bounds.append(seen)
-        arrived = np.arange(len(frames), dtype=np.int64)
-        stamps = np.array([f[0] for f in frames])
-        args = (np.array([f[1] for f in frames]), np.array(bounds, dtype=np.int64))
-        tau = np.array(ticks) - delay
-        twin = replace(state)
-        placed = place(arrived, stamps, args[1], tau)
-        vals, times = resample_block(state, arrived, stamps, *args, tau, linear)
-        twin_vals, twin_times = resample_block(twin, arrived, stamps, *args, tau, linear, placed)
-        assert np.array_equal(vals, twin_vals, equal_nan=True)
-        assert np.array_equal(times, twin_times)
-        got_v.extend(vals.tolist())
-        got_t.extend(times.tolist())
-    assert len(got_v) == len(want_v)
-    for a_, b_ in zip(got_v, want_v, strict=True):
-        assert a_ == b_ or (a_ != a_ and b_ != b_)
-    assert got_t == want_t
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the block form's 0/0 and inf/inf are silent
+        for a, b in zip([0, *cuts], [*cuts, len(items)], strict=True):
+            block = items[a:b]
+            want_v: list[float] = []
+            want_t: list[float] = []
+            frames, ticks, bounds = [], [], []
+            for kind, x, value in block:
+                if kind == "s":
+                    r.push(0, x, value)
+                    frames.append((x, value))
+                else:
+                    r.fill(x - delay, v, t)
+                    want_v.append(v[0])
+                    want_t.append(t[0])
+                    ticks.append(x)
+                    bounds.append(len(frames))
+            arrived = np.arange(len(frames), dtype=np.int64)
+            stamps = np.array([f[0] for f in frames])
+            args = (np.array([f[1] for f in frames]), np.array(bounds, dtype=np.int64))
+            tau = np.array(ticks) - delay
+            twin = replace(state)
+            placed = place(arrived, stamps, args[1], tau)
+            vals, times = resample_block(state, arrived, stamps, *args, tau, linear)
+            twin_v, twin_t = resample_block(twin, arrived, stamps, *args, tau, linear, placed)
+            assert _same(vals.tolist(), want_v) and _same(twin_v.tolist(), want_v)
+            assert times.tolist() == twin_t.tolist() == want_t
+            held_t, held_v, pending_t, pending_v = r.state(0)
+            assert state.held_t == held_t and _same([state.held_v], [held_v])
+            assert state.pending_t.tolist() == pending_t
+            assert _same(state.pending_v.tolist(), pending_v)
 
 
 def test_block_form_equals_sample_by_sample_on_many_streams() -> None:
@@ -111,7 +113,8 @@ def test_resample_delay_is_checked() -> None:
 def test_an_input_with_nothing_pending_does_not_stop_the_others() -> None:
     """An input no sample has reached yet reads NaN at time -inf; the inputs after it
     are filled all the same (held, and interpolated at tau)."""
-    r = Resampler(3, [False, True, False], delay_s=0.0)
+    r = Resampler(3, [False, True, False], delay_s=0.05)
+    assert r.delay_s == 0.05  # kept for the tick's caller, who subtracts it
     for k in range(3):
         r.push(1, 0.1 * k, 10.0 * k)
         r.push(2, 0.1 * k, 10.0 * k)
