@@ -349,17 +349,23 @@ def _load(path: str, _mtime_ns: int, _size: int) -> DbcFile:
         raise ConfigError(str(exc)) from None
 
 
-def load_dbc_file(path: str | Path) -> DbcFile:
-    """Load a DBC's layout leniently (quirks kept, not fatal), from the layout cache
-    when it holds this file's (:mod:`apest.io.layout`); cached per file and version in
-    the process too."""
+def _file_key(path: str | Path) -> tuple[str, int, int]:
+    """The path, modification time and size of a DBC (the in-process caches' key: an
+    edited file is read again)."""
     try:
         st = Path(path).stat()
     except FileNotFoundError:
         raise ConfigError(f"DBC file not found: {path}") from None
     except OSError as exc:
         raise ConfigError(f"cannot load DBC {path}: {exc.strerror or exc}") from None
-    return _load(str(path), st.st_mtime_ns, st.st_size)
+    return str(path), st.st_mtime_ns, st.st_size
+
+
+def load_dbc_file(path: str | Path) -> DbcFile:
+    """Load a DBC's layout leniently (quirks kept, not fatal), from the layout cache
+    when it holds this file's (:mod:`apest.io.layout`); cached per file and version in
+    the process too."""
+    return _load(*_file_key(path))
 
 
 @functools.lru_cache(maxsize=32)
@@ -375,13 +381,7 @@ def _cantools(path: str, _mtime_ns: int, _size: int) -> Any:
 def load_dbc(path: Any) -> Any:
     """The cantools database of a DBC file (for encoding and decoding whole messages
     by cantools; apest's own decoding needs only :func:`load_dbc_file`'s layout)."""
-    try:
-        st = Path(path).stat()
-    except FileNotFoundError:
-        raise ConfigError(f"DBC file not found: {path}") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot load DBC {path}: {exc.strerror or exc}") from None
-    return _cantools(str(path), st.st_mtime_ns, st.st_size)
+    return _cantools(*_file_key(path))
 
 
 def _config_key(store_name: str) -> str:
