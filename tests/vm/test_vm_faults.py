@@ -556,13 +556,29 @@ def test_clock_step(faults: FaultRun) -> None:
     # two per 20 Hz wheel-speed frame here.) Measured: 3 300 in 32.95 s.
     ticks = health["core_ticks"]
     assert 0.3 * 100 * mono_s <= ticks <= 100 * health["window_s"] + 100, (ticks, mono_s)
-    # on the bus (candump's stamps are the wall clock: take the steps back out)
-    est = row.estimates()
-    t_start = m["start"][1]  # the wall clock before the step; between the steps it
-    for w in WHEELS:  # reads an hour more
-        fixed = [e.t - (3600.0 if e.t > t_start + 1800 else 0.0) for e in est[w]]
-        g = gaps(fixed)
-        assert g and min(g) >= 0.0 and max(g) <= 1.5, (w, min(g), max(g))
+    # on the bus (candump's stamps are the wall clock: take the steps back out, each as
+    # the bus shows it, the jump between two consecutive frames' stamps. `date -s "+1
+    # hour"` reads the clock, then sets it, and a loaded guest loses up to a few tenths
+    # of a second between the two, so a step is not exactly an hour; the jump also holds
+    # the two frames' own spacing, a few ms at 400 frames a second)
+    fixed: dict[str, list[float]] = {w: [] for w in WHEELS}
+    jumps: list[float] = []
+    prev = None
+    for ts, _c, ident, ext, _data in parse_candump(row.text("candump.log")):
+        if prev is not None and abs(ts - prev) > 1800:
+            jumps.append(ts - prev)
+        prev = ts
+        if ext and ident in ESTIMATE_IDS:
+            fixed[ESTIMATE_IDS[ident]].append(ts - sum(jumps))
+    # an hour forward and an hour back, each as the bus saw it (measured: +3600.02 and
+    # -3600.16 s in a loaded guest)
+    assert len(jumps) == 2 and all(abs(abs(j) - 3600.0) < 1.0 for j in jumps), jumps
+    assert jumps[0] > 0.0 > jumps[1], jumps
+    for w in WHEELS:
+        g = gaps(fixed[w])
+        # measured: at least 1 ms (the owed ticks' estimate right after a step); a
+        # step measured from two frames' stamps is off by at most their spacing
+        assert g and min(g) >= -0.01 and max(g) <= 1.5, (w, min(g), max(g))
         assert statistics.median(g) <= 0.25, (w, statistics.median(g))  # 10 Hz, slowed
     assert_estimates_unchanged(row, after=m["back"][1] + 1)
     assert not row.events("bus_error") and not row.events("state_moved_aside")
