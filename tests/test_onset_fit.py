@@ -31,9 +31,14 @@ DRIVEN = np.array([False, False, True, True])
 
 
 def _event(
-    seed: int = 1, braked: tuple[int, ...] = (0, 1, 2, 3), noise: float = 0.01, peak: float = 1.3
+    seed: int = 1,
+    braked: tuple[int, ...] = (0, 1, 2, 3),
+    noise: float = 0.01,
+    peak: float = 1.3,
+    app: np.ndarray = APP,
 ) -> dict[str, np.ndarray]:
-    """3 s of coasting, then a 1 bar/s ramp on the braked wheels: speeds follow the model."""
+    """3 s of coasting, then a 1 bar/s ramp on the braked wheels: speeds follow the model
+    (application pressures ``app``)."""
     rng = np.random.default_rng(seed)
     dt = 0.01
     n_t = int((3.0 + peak) / dt)
@@ -42,7 +47,7 @@ def _event(
     p = np.zeros((4, n_t))
     for j in braked:
         p[j] = np.floor(ramp / 0.05) * 0.05  # truncated to a 0.05 bar step
-    hinge = np.clip(np.where(p > 0, ramp[None, :], 0.0) - APP[:, None], 0.0, None)
+    hinge = np.clip(np.where(p > 0, ramp[None, :], 0.0) - app[:, None], 0.0, None)
     hinge[[j for j in range(4) if j not in braked]] = 0.0
     slope = 0.5 + 0.2 * np.sin(0.7 * (t - t[0]))
     torque = -300.0 - 100.0 * np.cos(0.5 * (t - t[0]))

@@ -3,11 +3,16 @@ begins, the least of a profile sampled on a grid, the rate where theta is crosse
 
 from __future__ import annotations
 
+import warnings
+from dataclasses import replace
+
 import numpy as np
 import pytest
-from test_onset_fit import _design, _event
+from test_onset_fit import APP, _design, _event
 
-from apest.core.onset_fit import _least, _released, _verdicts
+from apest.core.onset_design import EventDesign
+from apest.core.onset_fit import WheelFit, _least, _left_out, _released, _verdicts
+from apest.core.onset_scores import full_fit
 from apest.core.params import OnsetParams
 
 
@@ -84,7 +89,8 @@ def test_a_wheel_without_a_profile_is_flat() -> None:
 
 def test_time_and_rise_above_the_onset_at_their_bounds_are_enough() -> None:
     # a wheel exactly min_above_s above its theta and exactly min_rise_bar past it
-    # passes those tests (and is then flat, with no profile)
+    # passes those tests (and is then flat, with no profile); the least bit more fails.
+    # The time above is the samples above times the window's mean sample step
     ev = _event()
     des, p_hat = _design(OnsetParams(method="fit"), ev)
     theta = [0.40, 0.45, 0.35, 0.50]
@@ -97,8 +103,111 @@ def test_time_and_rise_above_the_onset_at_their_bounds_are_enough() -> None:
     fits, _ = _verdicts(des, t, p_hat, theta, current, {}, params, params.p_hi_bar)
     assert fits[0].why == "flat_profile"
     for stricter in (
-        OnsetParams(method="fit", min_above_s=above + step, min_rise_bar=rise),
-        OnsetParams(method="fit", min_above_s=above, min_rise_bar=rise + 1e-6),
+        OnsetParams(method="fit", min_above_s=float(np.nextafter(above, 1.0)), min_rise_bar=rise),
+        OnsetParams(method="fit", min_above_s=above, min_rise_bar=float(np.nextafter(rise, 1.0))),
     ):
         fits, _ = _verdicts(des, t, p_hat, theta, current, {}, stricter, params.p_hi_bar)
         assert fits[0].why == "too_little_above_onset"
+
+
+def _verdicts_at(
+    params: OnsetParams,
+    theta: list[float],
+    p_hat: np.ndarray | None = None,
+    hi: float = 1.15,
+    ev: dict[str, np.ndarray] | None = None,
+) -> tuple[list[WheelFit], float]:
+    """The verdicts on the fit of the test event (or ``ev``) at ``theta`` (no profiles:
+    a wheel that passes every other test is ``flat_profile``); ``p_hat``: the pressures
+    the verdicts read the crossing, the time above and the rise from, if not the
+    event's."""
+    ev = _event() if ev is None else ev
+    des, p_fit = _design(params, ev)
+    current = des.columns(range(4), np.array(theta)[:, None]).candidates(0)
+    t = ev["t"][: p_fit.shape[1]]
+    return _verdicts(des, t, p_fit if p_hat is None else p_hat, theta, current, {}, params, hi)
+
+
+def test_a_fit_without_residual_has_no_evidence_and_divides_by_nothing() -> None:
+    """Four wheels at one constant speed, and no body stream (weight 0): the fit leaves
+    no residual at all, sigma^2 = 0, and every wheel's evidence is 0, not 0 / 0 (a
+    warning, an error here) or infinite."""
+    params = OnsetParams(method="fit", body_weight=0.0)
+    ev = _event()
+    _, p_fit = _design(params, ev)
+    t = ev["t"][: p_fit.shape[1]]
+    speeds = np.full((4, t.size), 50.0)
+    des = EventDesign(t, speeds, p_fit, [0, 1, 2, 3], params, None, None, None)
+    theta = APP.tolist()
+    current = des.columns(range(4), APP[:, None]).candidates(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fits, sigma2 = _verdicts(des, t, p_fit, theta, current, {}, params, 1.15)
+    assert sigma2 == 0.0
+    assert [f.why for f in fits] == ["no_brake_response"] * 4
+
+
+def test_a_brake_gain_of_exactly_zero_is_no_brake_response() -> None:
+    """Without the body stream (weight 0) the brake column is zero and its gain exactly
+    0: the slips alone show every brake, but a brake must also slow the body, so no
+    wheel counts."""
+    fits, _ = _verdicts_at(OnsetParams(method="fit", body_weight=0.0), APP.tolist())
+    assert all(f.gain > 0.0 for f in fits)
+    assert [f.why for f in fits] == ["no_brake_response"] * 4
+
+
+def test_a_slip_gain_of_exactly_zero_is_no_brake_response() -> None:
+    """Wheel 0 braked but without pressure: its hinge never opens, its gain is exactly 0
+    (and so is its evidence, which min_evidence 0 lets through), and it is no brake;
+    the others, the brake gain positive, pass."""
+    params = OnsetParams(method="fit", min_evidence=0.0)
+    fits, _ = _verdicts_at(params, APP.tolist(), ev=_event(braked=(1, 2, 3)))
+    assert fits[0].gain == 0.0
+    assert [f.why for f in fits] == ["no_brake_response"] + ["flat_profile"] * 3
+
+
+def test_evidence_of_exactly_min_evidence_is_enough() -> None:
+    """A wheel's evidence is how much its brake lowers the SS, in noise variances
+    (sigma^2 = SS / dof, dof the rows less every column); exactly min_evidence passes,
+    the least bit more does not."""
+    params = OnsetParams(method="fit")
+    ev = _event()
+    des, _ = _design(params, ev)
+    current = des.columns(range(4), APP[:, None]).candidates(0)
+    ss, _ = full_fit(des, _left_out(current))
+    sigma2 = float(ss[0]) / (des.rows - (des.n_fixed + 4 + 1) - 4)
+    evidence = float((ss[1] - ss[0]) / sigma2)
+    fits, _ = _verdicts_at(replace(params, min_evidence=evidence), APP.tolist())
+    assert fits[0].why == "flat_profile"
+    fits, _ = _verdicts_at(
+        replace(params, min_evidence=float(np.nextafter(evidence, np.inf))), APP.tolist()
+    )
+    assert fits[0].why == "no_brake_response"
+
+
+def test_a_pressure_at_theta_is_not_above_it_and_the_rise_is_the_wheels_own() -> None:
+    """Wheel 0 holds exactly its theta and passes it only in the last 5 samples: 0.05 s
+    above it, too little; wheel 3 stays above its theta but rises only 0.05 bar past it,
+    too little, though the other wheels rise further."""
+    ev = _event()
+    _, p_fit = _design(OnsetParams(method="fit"), ev)
+    x = ev["t"][: p_fit.shape[1]] - ev["t"][0]
+    p_hat = np.vstack(
+        [np.where(x >= 1.0, 0.40, 0.0), 0.5 + x, 0.5 + x, np.where(x >= 1.0, 0.55, 0.0)]
+    )
+    p_hat[0, -5:] = 0.60
+    fits, _ = _verdicts_at(OnsetParams(method="fit"), [0.40, 0.45, 0.35, 0.50], p_hat)
+    assert [f.why for f in fits] == [
+        "too_little_above_onset", "flat_profile", "flat_profile", "too_little_above_onset"
+    ]  # fmt: skip
+
+
+def test_a_theta_within_1e9_of_the_search_limits_is_at_them() -> None:
+    """theta <= 1e-9 and theta >= hi - 1e-9 (the grids' ends, to their rounding) are at
+    the search limits; the next floats inside are not."""
+    hi = 0.6
+    low, high = 1e-9, hi - 1e-9
+    inside = [float(np.nextafter(low, 1.0)), float(np.nextafter(high, 0.0))]
+    ev = _event(app=np.array([0.0, hi, 0.0, hi]))  # brakes that apply there
+    fits, _ = _verdicts_at(OnsetParams(method="fit"), [low, high, *inside], hi=hi, ev=ev)
+    assert [f.why for f in fits] == ["onset_at_search_limit"] * 2 + ["flat_profile"] * 2

@@ -61,6 +61,7 @@ TESTS: dict[str, list[str]] = {
     "onset_design": ["tests/test_onset_design.py", "tests/test_onset_fit.py", "tests/test_lag.py"],
     "onset_fit": [
         "tests/test_onset_fit_parts.py",
+        "tests/test_onset_fit_search.py",
         "tests/test_onset_fit.py",
         "tests/test_fit_error.py",
         "tests/test_lag.py",
