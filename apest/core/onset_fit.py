@@ -168,7 +168,6 @@ def fit_steps(
         )
 
     des = design(end)
-    p_hat = p_hat[:, :end]
     hi = params.p_hi_bar - 0.05  # the highest theta searched
     coarse = np.arange(0.0, hi + 1e-9, params.coarse_step_bar)
     theta0_b = np.clip(np.asarray(theta0, dtype=float)[idx_b], 0.0, hi)  # by braked position
@@ -180,7 +179,7 @@ def fit_steps(
     current = grid.candidates(start)  # every wheel's column at its theta
     yield
     theta, current, profiles = _descend(des, grid, coarse, theta, current, params, hi)
-    fits, sigma2 = _verdicts(des, t[:end], p_hat, theta, current, profiles, params, hi)
+    fits, sigma2 = _verdicts(des, t[:end], p_hat[:, :end], theta, current, profiles, params, hi)
     if params.lag_probe_s > 0.0 and any(f.ok for f in fits):
         # the lags are probed over the whole window, release included (F8)
         if full_end > end:

@@ -62,6 +62,7 @@ TESTS: dict[str, list[str]] = {
     "onset_fit": [
         "tests/test_onset_fit_parts.py",
         "tests/test_onset_fit_search.py",
+        "tests/test_onset_fit_window.py",
         "tests/test_onset_fit.py",
         "tests/test_fit_error.py",
         "tests/test_lag.py",
