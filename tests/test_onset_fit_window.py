@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 import pytest
@@ -23,8 +22,9 @@ from apest.core.onset_fit import WheelFit, fit_event
 from apest.core.params import OnsetParams
 
 
-def _args(ev: dict[str, np.ndarray], theta0: float = 0.4) -> tuple[Any, ...]:
-    return (ev["t"], ev["v"], ev["p"], np.ones(4, bool), np.full(4, theta0))
+def _fit(ev: dict[str, np.ndarray], params: OnsetParams) -> list[WheelFit | None]:
+    """Every wheel braked, starting at 0.4 bar."""
+    return fit_event(ev["t"], ev["v"], ev["p"], np.ones(4, bool), np.full(4, 0.4), params)
 
 
 def test_a_speed_of_1_kmh_is_no_fit_and_the_next_float_up_is() -> None:
@@ -33,9 +33,9 @@ def test_a_speed_of_1_kmh_is_no_fit_and_the_next_float_up_is() -> None:
     params = OnsetParams(method="fit")
     ev = _event()
     ev["v"][2, 100] = 1.0
-    assert fit_event(*_args(ev), params) == [None] * 4
+    assert _fit(ev, params) == [None] * 4
     ev["v"][2, 100] = float(np.nextafter(1.0, 2.0))
-    assert all(isinstance(f, WheelFit) for f in fit_event(*_args(ev), params))
+    assert all(isinstance(f, WheelFit) for f in _fit(ev, params))
 
 
 @pytest.mark.parametrize("name", ["t", "speeds_kmh", "pressures", "torque", "slope"])
@@ -62,7 +62,7 @@ def test_eight_blocks_are_a_window_and_seven_and_three_quarters_are_not() -> Non
     params = OnsetParams(method="fit")
     ev = _event()
     cut = {k: v[..., 284:316] for k, v in ev.items()}  # the rise at sample 16 of 32
-    fits = fit_event(*_args(cut), params)
+    fits = _fit(cut, params)
     assert all(f is not None and f.why != "short_window" for f in fits)
     short = {k: v[..., :31] for k, v in cut.items()}
     theta0 = np.array([1.7, -0.2, 0.4, 0.0])
@@ -105,11 +105,11 @@ def test_the_fit_takes_the_application_up_to_the_release() -> None:
     # is the first more than 0.305 bar below it
     release = 850 + 30
     params = OnsetParams(method="fit")
-    fits = fit_event(*_args(ev), replace(params, release_drop_bar=0.305))
-    assert fits == fit_event(*_args(_cut(ev, release)), params)
+    fits = _fit(ev, replace(params, release_drop_bar=0.305))
+    assert fits == _fit(_cut(ev, release), params)
     assert all(f is not None and f.ok for f in fits)
-    whole = fit_event(*_args(ev), params)
-    assert whole == fit_event(*_args(ev), replace(params, release_drop_bar=5.0))
+    whole = _fit(ev, params)
+    assert whole == _fit(ev, replace(params, release_drop_bar=5.0))
     assert whole != fits
 
 
@@ -120,9 +120,9 @@ def test_a_release_within_eight_blocks_leaves_eight_blocks() -> None:
     # the rise at sample 10, 0.04 bar at 29, 0.02 bar at 31: 0.015 below the highest
     ev = {k: v[..., 290:] for k, v in ev.items()}
     params = OnsetParams(method="fit")
-    fits = fit_event(*_args(ev), replace(params, release_drop_bar=0.015))
-    assert fits == fit_event(*_args(_cut(ev, 32)), params)
-    assert fits != fit_event(*_args(_cut(ev, 36)), params)
+    fits = _fit(ev, replace(params, release_drop_bar=0.015))
+    assert fits == _fit(_cut(ev, 32), params)
+    assert fits != _fit(_cut(ev, 36), params)
 
 
 def test_the_lags_are_probed_over_the_whole_window_release_included() -> None:
@@ -134,7 +134,7 @@ def test_the_lags_are_probed_over_the_whole_window_release_included() -> None:
     ev = _ramp_event()
     probe_s = 0.05
     params = OnsetParams(method="fit", release_drop_bar=0.3, lag_probe_s=probe_s)
-    fits = fit_event(*_args(ev), params)
+    fits = _fit(ev, params)
     assert all(f is not None and f.ok for f in fits)
     thetas = [f.theta for f in fits if f is not None]
     t, p = ev["t"], ev["p"]
@@ -172,6 +172,6 @@ def test_a_braked_wheel_without_pressure_keeps_its_start_clipped_and_no_probe() 
         assert first is not None
         assert (first.theta, first.why, first.probe) == (kept, "no_brake_response", ())
         assert all(f is not None and f.ok and len(f.probe) == 3 for f in fits[1:])
-    fits = fit_event(*_args(ev), replace(params, lag_probe_s=0.0))
+    fits = _fit(ev, replace(params, lag_probe_s=0.0))
     assert [f.ok for f in fits if f is not None] == [False, True, True, True]
     assert all(f is not None and f.probe == () for f in fits)
