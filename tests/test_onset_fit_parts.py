@@ -11,7 +11,14 @@ import pytest
 from test_onset_fit import APP, _design, _event
 
 from apest.core.onset_design import EventDesign
-from apest.core.onset_fit import WheelFit, _least, _left_out, _released, _verdicts
+from apest.core.onset_fit import (
+    WheelFit,
+    _curvature_variance,
+    _least,
+    _left_out,
+    _released,
+    _verdicts,
+)
 from apest.core.onset_scores import full_fit
 from apest.core.params import OnsetParams
 
@@ -211,3 +218,18 @@ def test_a_theta_within_1e9_of_the_search_limits_is_at_them() -> None:
     ev = _event(app=np.array([0.0, hi, 0.0, hi]))  # brakes that apply there
     fits, _ = _verdicts_at(OnsetParams(method="fit"), [low, high, *inside], hi=hi, ev=ev)
     assert [f.why for f in fits] == ["onset_at_search_limit"] * 2 + ["flat_profile"] * 2
+
+
+def test_the_curvature_of_a_profile_of_three_or_four_points_by_hand() -> None:
+    """(F7) var = sigma^2 / a, a the leading coefficient of the least-squares parabola
+    through the up to 11 points around the minimum: three points (a grid's end, with
+    fine steps as large as the coarse ones) and four are enough. A grid without
+    spacing has no curvature."""
+    grid = np.array([0.0, 0.02, 0.04])
+    # 1, 2, 5: u^2 + 1 in grid steps u, so a = 1 / 0.02^2 = 2500
+    assert _curvature_variance(grid, np.array([1.0, 2.0, 5.0]), 2.0) == pytest.approx(2.0 / 2500)
+    four = np.array([0.0, 0.02, 0.04, 0.06])
+    # 5, 2, 1, 2: (u - 2)^2 + 1 through all four, a = 2500 again
+    got = _curvature_variance(four, np.array([5.0, 2.0, 1.0, 2.0]), 2.0)
+    assert got == pytest.approx(2.0 / 2500)
+    assert _curvature_variance(np.zeros(3), np.array([1.0, 2.0, 5.0]), 2.0) == np.inf

@@ -175,3 +175,29 @@ def test_a_braked_wheel_without_pressure_keeps_its_start_clipped_and_no_probe() 
     fits = _fit(ev, replace(params, lag_probe_s=0.0))
     assert [f.ok for f in fits if f is not None] == [False, True, True, True]
     assert all(f is not None and f.probe == () for f in fits)
+
+
+def test_the_window_ends_at_the_first_sample_at_p_hi() -> None:
+    """The pressure reaches p_hi_bar (1.0 bar, exactly) at sample 799 and holds it: the
+    window ends there, the sample at p_hi left out, and the fit is that of the event
+    cut there."""
+    ev = _ramp_event()
+    assert ev["p"][0, 799] == 1.0 and ev["p"][0, 798] < 1.0
+    params = OnsetParams(method="fit", p_hi_bar=1.0)
+    fits = _fit(ev, params)
+    assert fits == _fit(_cut(ev, 799), params)
+
+
+def test_a_window_runs_min_window_s_from_the_first_pressure_above_zero() -> None:
+    """The pressure leaves zero at sample 300 and reaches p_hi_bar (0.6 bar) at 599; with
+    min_window_s 4 s the window runs to the first sample 4 s after sample 300, and the
+    fit is that of the event cut there."""
+    ev = _ramp_event()
+    t = ev["t"]
+    assert ev["p"][0, 299] == 0.0 < ev["p"][0, 300]
+    end = int(np.flatnonzero(t >= t[300] + 4.0)[0])
+    assert end in (700, 701)
+    params = OnsetParams(method="fit", p_hi_bar=0.6, min_window_s=4.0)
+    fits = _fit(ev, params)
+    assert fits == _fit(_cut(ev, end), params)
+    assert fits != _fit(ev, replace(params, min_window_s=4.04))  # a block more
