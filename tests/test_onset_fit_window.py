@@ -71,16 +71,22 @@ def test_eight_blocks_are_a_window_and_seven_and_three_quarters_are_not() -> Non
     assert got == [WheelFit(float(th), math.inf, 0.0, t0, False, "short_window") for th in theta0]
 
 
-def _ramp_event(peak: float = 1.0, hold: int = 50, seed: int = 1) -> dict[str, np.ndarray]:
+def _ramp_event(
+    peak: float = 1.0, hold: int = 50, seed: int = 1, low: float = 0.0, again: float = 0.0
+) -> dict[str, np.ndarray]:
     """3 s of coasting, then every wheel's pressure up at 0.2 bar/s to ``peak``, held
-    ``hold`` samples, and released at 1 bar/s; speeds follow the model (application
-    pressures APP)."""
+    ``hold`` samples, released at 1 bar/s for 1.5 s, down to ``low`` at most, and up
+    again at 0.2 bar/s to ``again`` if that is higher; speeds follow the model
+    (application pressures APP)."""
     rng = np.random.default_rng(seed)
     up = round(peak / 0.002)
-    p_one = np.concatenate(
-        [np.zeros(300), 0.002 * np.arange(1, up + 1), np.full(hold, peak),
-         np.clip(peak - 0.01 * np.arange(1, 151), 0.0, None)]
-    )  # fmt: skip
+    parts = [
+        np.zeros(300), 0.002 * np.arange(1, up + 1), np.full(hold, peak),
+        np.clip(peak - 0.01 * np.arange(1, 151), low, None),
+    ]  # fmt: skip
+    if again > low:
+        parts.append(low + 0.002 * np.arange(1, round((again - low) / 0.002) + 1))
+    p_one = np.concatenate(parts)
     n_t = p_one.size
     t = 1_700_000_000.0 + np.arange(n_t) * 0.01
     p = np.tile(p_one, (4, 1))
@@ -125,31 +131,37 @@ def test_a_release_within_eight_blocks_leaves_eight_blocks() -> None:
     assert fits != _fit(_cut(ev, 36), params)
 
 
-def test_the_lags_are_probed_over_the_whole_window_release_included() -> None:
+@pytest.mark.parametrize("again", [0.0, 1.3])
+def test_the_lags_are_probed_over_the_whole_window_release_included(again: float) -> None:
     """(F8) The fit takes the application only, but each wheel's lag probes run over the
-    whole window: the SS there with its pressure taken the probe earlier, as it is, and
-    later, each the least over theta +- 0.08 bar in 0.008 bar steps, in noise variances
-    of the whole window's fit at the thetas (sigma^2 = SS / (rows - every column)):
-    here against the dense fit of each."""
-    ev = _ramp_event()
+    whole window (up to p_hi, if the pressure rises past it again after the release):
+    the SS there with its pressure taken the probe earlier, as it is, and later, each
+    the least over theta +- 0.08 bar in 0.008 bar steps, in noise variances of the
+    whole window's fit at the thetas (sigma^2 = SS / (rows - every column)): here
+    against the dense fit of each."""
+    ev = _ramp_event(low=0.6, again=again)
     probe_s = 0.05
     params = OnsetParams(method="fit", release_drop_bar=0.3, lag_probe_s=probe_s)
     fits = _fit(ev, params)
     assert all(f is not None and f.ok for f in fits)
     thetas = [f.theta for f in fits if f is not None]
-    t, p = ev["t"], ev["p"]
+    reach = np.flatnonzero(ev["p"][0] >= params.p_hi_bar)
+    window = int(reach[0]) if reach.size else ev["t"].size
+    assert (window < ev["t"].size) == (again > params.p_hi_bar)
+    t, p, v = ev["t"][:window], ev["p"][:, :window], ev["v"][:, :window]
 
     def dense_at(p_rows: np.ndarray) -> DenseDesign:
-        return DenseDesign(t, ev["v"], p_rows, params, None, None, None)
+        return DenseDesign(t, v, p_rows, params, None, None, None)
 
     dense = dense_at(p)
     sigma2 = dense.fit([0, 1, 2, 3], thetas)[0] / (dense.rows - (len(dense.fixed) + 2 * 4 + 1))
-    for pos, fit in enumerate(fits):
-        assert fit is not None and len(fit.probe) == 3
+    assert all(f is not None and len(f.probe) == 3 for f in fits)
+    for pos, fit in enumerate(fits if again == 0.0 else fits[:1]):  # the long one: wheel 0
+        assert fit is not None
         grid = [th for th in (fit.theta - 0.08 + 0.008 * k for k in range(21)) if th >= 0.0]
         for step, probe in zip((-1.0, 0.0, 1.0), fit.probe, strict=True):
             rows = p.copy()
-            rows[pos] = np.interp(t - step * probe_s, t, p[pos])
+            rows[pos] = np.interp(ev["t"] - step * probe_s, ev["t"], ev["p"][pos])[:window]
             lagged = dense_at(rows)
             ss = [
                 lagged.fit([0, 1, 2, 3], [*thetas[:pos], th, *thetas[pos + 1 :]])[0] for th in grid
@@ -201,3 +213,11 @@ def test_a_window_runs_min_window_s_from_the_first_pressure_above_zero() -> None
     fits = _fit(ev, params)
     assert fits == _fit(_cut(ev, end), params)
     assert fits != _fit(ev, replace(params, min_window_s=4.04))  # a block more
+
+
+def test_min_window_s_with_no_pressure_at_all_is_no_brake() -> None:
+    """With min_window_s, an event whose braked wheels never show pressure has no first
+    rise to count it from: the window is the event's, and no wheel is a brake."""
+    ev = _event(braked=())
+    fits = _fit(ev, OnsetParams(method="fit", min_window_s=0.8))
+    assert [f.why for f in fits if f is not None] == ["no_brake_response"] * 4
