@@ -202,17 +202,18 @@ def test_the_window_ends_at_the_first_sample_at_p_hi() -> None:
 
 def test_a_window_runs_min_window_s_from_the_first_pressure_above_zero() -> None:
     """The pressure leaves zero at sample 300 and reaches p_hi_bar (0.6 bar) at 599; with
-    min_window_s 4 s the window runs to the first sample 4 s after sample 300, and the
-    fit is that of the event cut there."""
+    min_window_s 3.985 s the window runs to the first sample that long after sample 300,
+    699 (the last of block 174: a sample more or less moves a block), and the fit is
+    that of the event cut there."""
     ev = _ramp_event()
     t = ev["t"]
     assert ev["p"][0, 299] == 0.0 < ev["p"][0, 300]
-    end = int(np.flatnonzero(t >= t[300] + 4.0)[0])
-    assert end in (700, 701)
-    params = OnsetParams(method="fit", p_hi_bar=0.6, min_window_s=4.0)
+    end = int(np.flatnonzero(t >= t[300] + 3.985)[0])
+    assert end == 699
+    params = OnsetParams(method="fit", p_hi_bar=0.6, min_window_s=3.985)
     fits = _fit(ev, params)
     assert fits == _fit(_cut(ev, end), params)
-    assert fits != _fit(ev, replace(params, min_window_s=4.04))  # a block more
+    assert fits != _fit(ev, replace(params, min_window_s=3.995))  # to sample 700
 
 
 def test_min_window_s_with_no_pressure_at_all_is_no_brake() -> None:
