@@ -156,31 +156,58 @@ def test_blocks_equal_ticks(
     disturb: int,
     cuts: list[int],
 ) -> None:
+    check_blocks(seed, profile, rules, side, freeze, disturb, cuts)
+
+
+def check_blocks(
+    seed: int,
+    profile: str,
+    rules: tuple[int, ...],
+    side: str,
+    freeze: bool,
+    disturb: int,
+    cuts: list[int],
+) -> None:
+    """One drive, ticked one by one and in blocks cut at ``cuts``: :func:`compare_blocks`
+    (also used on fixed drives by tests/test_tick_many_parts.py, for the mutation runs)."""
     params = _variant(profile, rules, side, freeze)
-    one, bulk = Estimator(params), Estimator(params)
     n = 2400
-    rows = _drive(one, seed, n + 300, disturb)
-    expected: list[EventResult] = []
+    rows = _drive(Estimator(params), seed, n + 300, disturb)
+    expected = compare_blocks(params, rows, n, cuts)
+    # the drive does reach the observations (the first 8 s carry no disturbance)
+    assert any(e.accepted for e in expected), [e.reason for e in expected]
+
+
+def compare_blocks(
+    params: EstimatorParams, rows: Rows, n: int, cuts: list[int]
+) -> list[EventResult]:
+    """The first ``n`` rows ticked one by one and in blocks cut at ``cuts`` give the same
+    events at the same rows, what each wheel publishes after every row and the state
+    left behind (the rows after ``n`` then ticked alike by both); returns the events."""
+    one, bulk = Estimator(params), Estimator(params)
+    expected: list[tuple[int, list[EventResult]]] = []
     published = []
     for i in range(n):
-        expected.extend(_tick(one, rows, i))
+        evs = _tick(one, rows, i)
+        if evs:
+            expected.append((i, evs))
         published.append(_published(one))
-    got: list[EventResult] = []
+    got: list[tuple[int, list[EventResult]]] = []
     got_published = []
     t, values, times = rows
     for a, b in zip([0, *sorted(set(cuts))], [*sorted(set(cuts)), n], strict=True):
         marks = Marks.of(bulk)
-        for _, evs in bulk.tick_many(t[a:b], values[a:b], times[a:b], marks):
-            got.extend(evs)
+        got.extend(
+            (a + row, evs) for row, evs in bulk.tick_many(t[a:b], values[a:b], times[a:b], marks)
+        )
         got_published.extend(_published_by_marks(marks, b - a))
     assert got == expected
-    # the drive does reach the observations (the first 8 s carry no disturbance)
-    assert any(e.accepted for e in expected), [e.reason for e in expected]
     assert got_published == published
     assert _state(bulk) == _state(one)
-    for i in range(n, n + 300):  # the state left behind carries on alike
+    for i in range(n, len(t)):  # the state left behind carries on alike
         assert _tick(bulk, rows, i) == _tick(one, rows, i)
     assert _state(bulk) == _state(one)
+    return [e for _, evs in expected for e in evs]
 
 
 @pytest.mark.parametrize("profile", ["thesis", "default"])

@@ -53,8 +53,14 @@ TESTS: dict[str, list[str]] = {
     "observer": ["tests/test_observer_contract.py", "tests/test_observer.py"],
     "dequantize": ["tests/test_dequantize.py"],
     "resample": ["tests/test_resample.py"],
-    "wheel": ["tests/test_wheel.py", "tests/test_estimator.py", "tests/test_tick_many.py"],
-    "estimator": ["tests/test_estimator.py", "tests/test_tick_many.py", "tests/test_fit_error.py"],
+    # tick_many's property (40 drives, 10 s) on a few fixed drives instead, and the fit's
+    # faults without the replays and the daemon of test_fit_error.py: a second or two
+    "wheel": ["tests/test_wheel.py", "tests/test_estimator.py", "tests/test_tick_many_parts.py"],
+    "estimator": [
+        "tests/test_estimator.py",
+        "tests/test_tick_many_parts.py",
+        "tests/test_estimator_parts.py",
+    ],
     "recursive_filter": ["tests/test_recursive_filter.py"],
     "change_filter": ["tests/test_change_filter.py"],
     "onset_scores": ["tests/test_onset_scores.py", "tests/test_onset_fit.py"],
