@@ -55,7 +55,13 @@ TESTS: dict[str, list[str]] = {
     "resample": ["tests/test_resample.py"],
     # tick_many's property (40 drives, 10 s) on a few fixed drives instead, and the fit's
     # faults without the replays and the daemon of test_fit_error.py: a second or two
-    "wheel": ["tests/test_wheel.py", "tests/test_estimator.py", "tests/test_tick_many_parts.py"],
+    "wheel": [
+        "tests/test_wheel.py",
+        "tests/test_wheel_parts.py",
+        "tests/test_estimator.py",
+        "tests/test_tick_many_parts.py",
+        "tests/test_estimator_parts.py",
+    ],
     "estimator": [
         "tests/test_estimator.py",
         "tests/test_tick_many_parts.py",

@@ -1,0 +1,403 @@
+"""One wheel's configuration variants, published state and event-fit settling, by hand.
+
+tests/test_wheel.py drives the thesis's configuration (symmetric difference, WECO, the
+fixed-gain filter); these pin down the others a wheel can be built with (the observer,
+CUSUM, the variance-aware and change-aware filters, a learned lag), what it publishes
+and restores, and :meth:`WheelEstimator.resolve`, each against values computed by hand
+or by the component alone (conftest.SMALL: h = 2, a 10-sample reference needing 5).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import DEV_PRESSURE, SMALL, Rig, small_params
+
+from apest.core.change_filter import ChangeAwareFilter
+from apest.core.event import EventResult, WheelState
+from apest.core.observer import AccelerationObserver
+from apest.core.onset_fit import WheelFit
+from apest.core.recursive_filter import VarianceAwareFilter
+from apest.core.wheel import END_HOLD, Snapshot, WheelEstimator
+
+H = SMALL.derivative.h
+DT = SMALL.dt
+
+
+def _feed(w: WheelEstimator, k: int, v: float, p: float, soft: str | None = None) -> list:
+    out: list[EventResult] = []
+    w.update(DT * k, v, DT * k, p, DT * k, None, soft, False, out)
+    return out
+
+
+# -- the observer -------------------------------------------------------------------------
+
+OBSERVER = small_params(
+    derivative={
+        "method": "observer",
+        "jerk_psd": 0.05,
+        "speed_noise_kmh": 0.1,
+        "observer_memory_s": 0.05,  # 5 samples
+    }
+)
+
+
+def test_the_observer_gives_the_current_samples_acceleration() -> None:
+    """With the observer the wheel's acceleration is the observer's own (built with the
+    configured jerk density and speed noise), paired with the pressure of the same tick:
+    the event starts at the very tick whose pressure exceeds the threshold."""
+    w = WheelEstimator("FL", OBSERVER)
+    alone = AccelerationObserver(DT, 0.05, 0.1)
+    speeds = [50.0 - 0.03 * k + 0.02 * math.sin(k) for k in range(60)]
+    for k, v in enumerate(speeds):
+        _feed(w, k, v, 0.0)
+        alone.update(v, DT * k)
+    assert alone.settled
+    assert w.last_acc == alone.value
+    assert w.last_t == DT * 59 and not w.in_event
+    _feed(w, 60, 50.0, 0.05)
+    assert w.in_event and w.last_p == 0.05 and w.last_t == DT * 60
+
+
+def test_the_observer_keeps_a_gate_in_its_memory() -> None:
+    """A gate empties the reference for ``observer_memory_s`` (5 samples) after it (the
+    observer settles on its steady gain after 43 samples here)."""
+    w = WheelEstimator("FL", OBSERVER)
+    for k in range(80):
+        _feed(w, k, 50.0, 0.0)
+    assert w.ref.count == SMALL.reference.window
+    _feed(w, 80, 50.0, 0.0, soft="turning")
+    for k in range(81, 86):
+        _feed(w, k, 50.0, 0.0)
+        assert w.ref.count == 0
+    _feed(w, 86, 50.0, 0.0)
+    assert w.ref.count == 1
+
+
+# -- CUSUM ------------------------------------------------------------------------------
+
+
+def test_cusum_finds_the_deviation_of_each_event() -> None:
+    """The CUSUM detector's point of deviation is the first changed sample of the event
+    (its statistic stays 0 on the undisturbed ones): the same sample WECO's rule 1 finds,
+    in each of two events (each starts its own trail), and no WECO rule is named."""
+    rig = Rig(small_params(detector={"method": "cusum", "cusum_arl0": 500.0}))
+    e0, (first,) = rig.brake()
+    assert first.accepted and first.rule is None
+    assert first.pressure_bar == pytest.approx(DEV_PRESSURE)
+    assert first.t == pytest.approx(rig.t(e0 + 8))
+    e1, (second,) = rig.brake(pre=30, slow_from=20)  # deviation at e1 + 18, 0.19 bar
+    assert second.accepted and second.rule is None
+    assert second.pressure_bar == pytest.approx(0.19)
+    assert second.t == pytest.approx(rig.t(e1 + 18))
+
+
+def test_cusum_without_a_deviation() -> None:
+    rig = Rig(small_params(detector={"method": "cusum"}))
+    rig.run(20, v=50.0, p=0.0)
+    rig.run(30, p=0.3)
+    (ev,) = rig.run(END_HOLD + 2 * H + 5, p=0.0)
+    assert ev.reason == "no_deviation" and ev.pressure_bar is None
+
+
+# -- the filters and what a wheel publishes -----------------------------------------------
+
+
+def _observations(rig: Rig) -> list[float]:
+    out = []
+    for slow_from in (10, 10, 30, 30, 30, 12, 10):
+        _, evs = rig.brake(pre=30, slow_from=slow_from)
+        assert len(evs) == 1 and evs[0].pressure_bar is not None
+        out.append(evs[0].pressure_bar)
+    return out
+
+
+def test_the_variance_filter_is_built_from_the_params() -> None:
+    """Each observation updates a variance-aware filter with the configured prior,
+    spread, process noise, gate and floor (the same as the filter fed alone)."""
+    f = {
+        "kind": "variance",
+        "initial_bar": 0.2,
+        "initial_spread_bar": 0.3,
+        "process_noise_bar": 0.02,
+        "gate_sigma": 2.5,
+        "min_observation_std_bar": 0.05,
+    }
+    rig = Rig(small_params(filter=f))
+    alone = VarianceAwareFilter(0.2, 0.3, 0.02, 2.5, 0.05)
+    obs = _observations(rig)
+    for p in obs:
+        alone.update(p)
+    assert rig.wheel.filter.state() == alone.state()
+    assert rig.wheel.estimate == alone.estimate
+
+
+def test_the_change_filter_is_built_from_the_params() -> None:
+    """As above, for the change-aware filter and its two thresholds."""
+    f = {
+        "kind": "change",
+        "initial_bar": 0.2,
+        "initial_spread_bar": 0.3,
+        "process_noise_bar": 0.02,
+        "gate_sigma": 2.5,
+        "min_observation_std_bar": 0.05,
+        "change_threshold": 0.7,
+        "steady_threshold": 0.4,
+    }
+    rig = Rig(small_params(filter=f))
+    alone = ChangeAwareFilter(0.2, 0.3, 0.02, 2.5, 0.05, 0.7, 0.4)
+    for p in _observations(rig):
+        alone.update(p)
+    assert rig.wheel.filter.state() == alone.state()
+
+
+def test_an_outlier_is_rejected_and_not_observed() -> None:
+    """A gated observation is emitted as ``outlier``: the filter keeps its estimate and
+    count, and the wheel's last observation stays the one before."""
+    params = small_params(
+        filter={"kind": "variance", "initial_spread_bar": 0.05, "gate_sigma": 1.0}
+    )
+    rig = Rig(params)
+    for _ in range(3):
+        rig.brake(pre=30)
+    before = rig.wheel.snapshot()
+    _, (ev,) = rig.brake(pre=30, slow_from=35)  # the pressure's 0.3 bar, far off 0.09
+    assert (ev.accepted, ev.reason) == (False, "outlier")
+    assert ev.pressure_bar == 0.3 and ev.estimate_bar is None
+    assert rig.wheel.snapshot() == before
+    assert rig.wheel.last_observed == pytest.approx(DEV_PRESSURE)
+
+
+def test_the_snapshot_is_what_the_wheel_publishes() -> None:
+    """Estimate, last observation, count, spread and implausible count, by hand: the
+    fixed filter (kd = 0.5) after one observation of 0.09 bar, then an implausible one."""
+    rig = Rig(small_params(filter={"plausible_max_bar": 0.15}))
+    assert rig.wheel.snapshot() == Snapshot(0.4, None, 0, 0.1, 0)
+    rig.brake()
+    assert rig.wheel.snapshot() == Snapshot(
+        0.4 + 0.5 * (DEV_PRESSURE - 0.4), DEV_PRESSURE, 1, 0.1, 0
+    )
+    rig.brake(pre=30, slow_from=20)  # 0.19 bar: implausible
+    snap = rig.wheel.snapshot()
+    assert (snap.observations, snap.implausible) == (1, 1)
+
+
+@pytest.mark.parametrize("bound", ["plausible_min_bar", "plausible_max_bar"])
+def test_an_observation_at_a_plausibility_bound_is_plausible(bound: str) -> None:
+    """The plausible window is closed: an observation exactly at either end is taken."""
+    _, (ev,) = Rig(small_params(filter={bound: 0.01 * 9})).brake()
+    assert ev.pressure_bar == 0.01 * 9 and ev.accepted
+
+
+def test_reference_mean_and_std_follow_the_window_outside_events() -> None:
+    """Outside an event ref_mean and ref_std are the window's (no floor on the std);
+    inside they are the reference frozen at the event's start (the std floored)."""
+    rig = Rig()
+    w = rig.wheel
+    v = 50.0
+    for _ in range(30):  # slowing at 0.05 km/h per sample: -5 km/h/s
+        v -= 0.05
+        rig.step(v=v, p=0.0)
+    assert w.ref_mean == pytest.approx(-5.0 / 3.6)
+    assert w.ref_std == pytest.approx(0.0, abs=1e-9)
+    for _ in range(H + 1):  # still slowing as the event starts
+        v -= 0.05
+        rig.step(v=v, p=0.3)
+    assert w.in_event
+    rig.run(10, v=v, p=0.3)  # constant speed inside the event: the reference stays
+    assert w.ref_mean == pytest.approx(-5.0 / 3.6)
+    assert w.ref_std == SMALL.reference.min_std
+    rig.run(60, v=v, p=0.0)  # the event ends; the window refills at constant speed
+    assert not w.in_event
+    assert w.ref_mean == pytest.approx(0.0, abs=1e-9)
+
+
+# -- gates inside an event ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("gate", "reason"),
+    [
+        ({1: {"accelerator_pedal": 9.0}, 5: {"abs_active": 1.0}}, "accelerator_pressed"),
+        ({1: {"abs_active": 1.0}, 5: {"accelerator_pedal": 9.0}}, "abs_active"),
+        ({3: {"abs_active": 1.0, "accelerator_pedal": 9.0}}, "abs_active"),
+    ],
+)
+def test_the_first_gate_of_an_event_names_its_rejection(
+    gate: dict[int, dict[str, float]], reason: str
+) -> None:
+    """An event violated by several gates is rejected for the first; a hard and a soft
+    one at the same sample: the hard one."""
+    _, (ev,) = Rig().brake(gate=gate)
+    assert ev.reason == reason
+
+
+@pytest.mark.parametrize(
+    ("fresh", "reason"), [(9, "accelerator_pressed"), (10, "short_pre_braking")]
+)
+def test_a_short_reference_names_a_recent_gate(fresh: int, reason: str) -> None:
+    """An event starting on a short reference names the gate that emptied it while the
+    gate's samples could still be in the window (up to ``2h + window`` updates after it),
+    else ``short_pre_braking``. Here the gate's update is k = 21 (its samples gone
+    after k = 25); ``fresh`` updates later the inputs go stale (the reference is
+    emptied), and the 5th update after that is the first with an acceleration: the
+    event starts at k = 26 + fresh, within 25 + 10 for fresh = 9, not for 10."""
+    w = WheelEstimator("FL", SMALL)
+    k = 0
+    for _ in range(20):
+        k += 1
+        _feed(w, k, 50.0, 0.0)
+    k += 1
+    _feed(w, k, 50.0, 0.0, soft="accelerator_pressed")
+    for _ in range(fresh):
+        k += 1
+        _feed(w, k, 50.0, 0.0)
+    out: list[EventResult] = []
+    w.go_stale(DT * k, out)
+    assert out == []
+    for _ in range(5):
+        k += 1
+        _feed(w, k, 50.0, 0.3)
+    assert w.in_event
+    for _ in range(END_HOLD + H):
+        k += 1
+        out += _feed(w, k, 50.0, 0.0)
+    assert [e.reason for e in out] == [reason]
+
+
+# -- persistence ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"implausible": 1.5},
+        {"implausible": -1},
+        {"last_observed": math.nan},
+        {"last_observed": -0.001},
+        {"last_observed": 64.001},
+    ],
+)
+def test_restore_rejects_a_state_no_wheel_could_have(bad: dict[str, float]) -> None:
+    w = WheelEstimator("FL", SMALL)
+    with pytest.raises(ValueError, match=r"^(implausible|last_observed) "):
+        w.restore({"estimate": 0.4, "count": 0, "var": 0.0, **bad})
+
+
+@pytest.mark.parametrize("lo", [0.0, 64.0])
+def test_restore_takes_the_counts_and_the_ends_of_the_pressure_range(lo: float) -> None:
+    """A saved implausible count comes back (3 = fault_after: the wheel is in FAULT),
+    and a last observation at either end of 0 - 64 bar is one."""
+    w = WheelEstimator("FL", SMALL)
+    w.restore({"estimate": 0.5, "count": 2, "var": 0.0, "implausible": 3, "last_observed": lo})
+    w.stale = False
+    assert w.state is WheelState.FAULT
+    assert w.last_observed == lo and isinstance(w.last_observed, float)
+    assert w.state_dict() == {
+        "estimate": 0.5,
+        "count": 2,
+        "var": 0.0,
+        "implausible": 3,
+        "last_observed": lo,
+    }
+
+
+# -- the event fit's results (resolve) -------------------------------------------------
+
+LAGGED = small_params(
+    onset={
+        "method": "fit",
+        "lag_probe_s": 0.02,
+        "lag_prior_s": 0.05,
+        "lag_max_s": 0.1,
+        "lag_memory": 0.9,
+        "variance_inflation": 3.0,
+        "lag_dead_zone_s": 0.001,
+    },
+    filter={"kind": "variance", "initial_spread_bar": 0.2, "process_noise_bar": 0.01},
+)
+EV = EventResult("FL", t=1.0, t_start=0.5, t_end=2.0, accepted=True, pressure_bar=0.3, rule=1)
+
+
+def test_resolve_observes_the_fit_with_the_lags_uncertainty() -> None:
+    """An accepted fit becomes the observation (its theta at its crossing time), its
+    variance widened by the lag's spread times the pressure's rate; then the fit's
+    probes update the lag, once per fit. By hand: the lag's spread is its prior's,
+    0.05 s, so the variance is 0.0004 + (2 bar/s * 0.05 s)^2 = 0.0104; the prior
+    variance 0.2^2 + 0.01^2 = 0.0401, the gain 0.0401 / 0.0505. The probes (5, 1, 3)
+    at d = 0.02 s: curvature 15000, slope -50, a step of 1/300 s, weighted 2500 against
+    the prior's 400: a lag of round(2500 / 300 / 2900, 4) = 0.0029 s."""
+    w = WheelEstimator("FL", LAGGED)
+    assert w.state_dict()["lag_s"] == 0.0 and w.state_dict()["lag_n"] == 0
+    fit = WheelFit(0.5, 0.0004, 1.0, 1.23, True, probe=(5.0, 1.0, 3.0), rate=2.0)
+    out: list[EventResult] = []
+    w.resolve([EV, EV], fit, out)
+    est = 0.4 + 0.0401 / 0.0505 * (0.5 - 0.4)
+    assert out[0].t == 1.23 and out[0].pressure_bar == 0.5 and out[0].accepted
+    assert out[0].estimate_bar == pytest.approx(est, rel=1e-12)
+    assert len(out) == 2
+    state = w.state_dict()
+    assert state["lag_s"] == 0.0029 and state["lag_n"] == 1
+    assert w.last_observed == 0.5
+
+
+def test_resolve_without_a_lag_takes_the_fits_variance() -> None:
+    w = WheelEstimator("FL", small_params(onset={"method": "fit"}, filter={"kind": "variance"}))
+    assert "lag_s" not in w.state_dict()
+    out: list[EventResult] = []
+    w.resolve([EV], WheelFit(0.5, 0.0004, 1.0, 1.23, True, rate=2.0), out)
+    p = 0.1**2 + 0.002**2
+    assert out[0].estimate_bar == pytest.approx(0.4 + p / (p + 0.0004) * 0.1, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("fit", "reason", "detail"),
+    [
+        (None, "fit_no_fit", None),
+        (WheelFit(math.nan, math.inf, 0.0, 0.0, False, "window_lost"), "fit_window_lost", None),
+        (WheelFit(math.nan, math.inf, 0.0, 0.0, False, "error", "E: x"), "fit_error", "E: x"),
+    ],
+)
+def test_resolve_drops_the_events_of_a_failed_fit(
+    fit: WheelFit | None, reason: str, detail: str | None
+) -> None:
+    """No fit, or one that failed: each event is dropped with the fit's reason (and the
+    detail of one that raised), the filter and the lag untouched."""
+    w = WheelEstimator("FL", LAGGED)
+    out: list[EventResult] = []
+    w.resolve([EV, EV], fit, out)
+    assert (
+        out
+        == [
+            EventResult("FL", 1.0, 0.5, 2.0, False, reason, 0.3, None, 1, detail),
+        ]
+        * 2
+    )
+    assert w.filter.count == 0 and w.state_dict()["lag_n"] == 0
+
+
+def test_a_pending_event_waits_for_the_fit() -> None:
+    """With the event fit an event that found its deviation is queued, not observed."""
+    w = WheelEstimator("FL", small_params(onset={"method": "fit"}))
+    out: list[EventResult] = []
+    v = 50.0
+    for k in range(90):  # 20 steady, the standard event (conftest.Rig.brake), 30 at rest
+        i = k - 20
+        v -= 0.05 if i >= 10 and i < 40 else 0.0
+        out += _feed(w, k, v, min(0.01 * (i + 1), 0.3) if 0 <= i < 40 else 0.0)
+    assert out == [] and w.filter.count == 0 and not w.in_event
+    (ev,) = w.pending or []
+    assert ev.accepted and ev.pressure_bar == pytest.approx(DEV_PRESSURE)
+    assert ev.t == pytest.approx(DT * 28) and ev.rule == 1
+    assert not w.observes
+
+
+def test_an_empty_block_changes_nothing() -> None:
+    w = WheelEstimator("FL", SMALL)
+    empty = np.zeros(0)
+    codes = np.zeros(0, dtype=np.int64)
+    block = w.update_many(empty, empty, empty, empty, codes, codes, np.zeros(0, bool), (None,))
+    assert block.events == [] and block.spans == [] and block.marks == []
+    assert w.state is WheelState.STALE
