@@ -1,16 +1,20 @@
-"""The estimator's event fit when it fails, without replays or the daemon.
+"""The estimator's gates and its event fit's faults on fixed drives, ticked one by one
+and in blocks, quickly enough for a mutation run of estimator.py.
 
 tests/test_fit_error.py checks a fault in the fit through both replays, the status
 frames and the daemon's log (a few seconds); these check the same in the estimator
-alone, on a fixed drive of tests/test_tick_many.py, ticked one by one and in blocks:
-what a mutation run of estimator.py needs, quickly.
+alone, on drives of tests/test_tick_many.py. Its drives have no clutch and only some of
+the gates: one here has each gate the estimator knows, each before its own event.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Generator
 from typing import Any
 
+import numpy as np
 import pytest
 from test_tick_many import _drive, compare_blocks
 
@@ -18,6 +22,7 @@ import apest.core.estimator as estimator_module
 from apest.config import PROFILES
 from apest.core.estimator import Estimator
 from apest.core.event import EventResult
+from apest.core.params import EventParams, WheelSpec
 
 #: the default profile's undisturbed drive 7777 of 1300 rows fits twice: at rows 501
 #: (events ending at 54.51 s) and 1094 (at 60.44 s), each fit settled the row after
@@ -108,3 +113,57 @@ def test_a_fit_that_raises_at_once_fails_every_wheel() -> None:
     f = fits[0]
     assert (f.ok, f.why) == (False, "error")
     assert f.detail.splitlines()[0] == "KeyError: 'boom'"
+
+
+#: the thesis's profile on one axle, the clutch required open
+GATED = dataclasses.replace(
+    PROFILES["thesis"],
+    wheels=(WheelSpec("FL", 1, "left"), WheelSpec("FR", 1, "right")),
+    event=EventParams(require_clutch_open=True),
+)
+#: (the inputs set over 5 ticks, the reason of the event they touch): soft gates 10
+#: ticks after its pressure's rise (40 before the event starts, its aligned sample
+#: 50 ticks later: they empty the reference, and the short reference names them),
+#: hard ones inside it; two at once name the first in ABS, retarder, exhaust brake
+#: order; gate states other than 1 (on) pass
+GATES: list[tuple[dict[str, float | str], str | None]] = [
+    ({"clutch_open": 0.0}, "clutch_closed"),
+    ({"clutch_open": math.nan}, "missing_inputs"),
+    ({"clutch_open": "stale"}, "stale_inputs"),
+    ({"accelerator_pedal": 0.5}, "accelerator_pressed"),
+    ({"accelerator_pedal": math.nan}, "missing_inputs"),
+    ({"retarder_active": 1.0, "exhaust_brake_active": 1.0}, "retarder_active"),
+    ({"abs_active": 1.0, "retarder_active": 1.0}, "abs_active"),
+    ({"exhaust_brake_active": 1.0}, "exhaust_brake_active"),
+    ({"abs_active": 2.0, "retarder_active": 3.0}, None),
+    ({"exhaust_brake_active": math.nan}, "missing_inputs"),
+    ({"retarder_active": "stale"}, "stale_inputs"),
+]
+
+
+def test_each_gate_rejects_its_event() -> None:
+    """Drive 5 of 7000 rows has 13 events; the 10th and 12th follow the one before too
+    closely (short_pre_braking, clean too); each other one gets a gate of :data:`GATES`,
+    and is rejected for it alike ticked one by one and in blocks (cut inside events and
+    between them)."""
+    t, values, times = _drive(Estimator(GATED), 5, 7000, 0)
+    idx = Estimator(GATED).store.index
+    values[:, idx["clutch_open"]] = 1.0
+    p = values[:, idx["pressure_FL"]]
+    starts = np.flatnonzero((p[1:] > 0.0) & (p[:-1] == 0.0)) + 1
+    assert len(starts) == 13
+    gated = [int(s) for j, s in enumerate(starts) if j not in (9, 11)]
+    for (gate, reason), s in zip(GATES, gated, strict=True):
+        a = s + 52 if reason is not None and reason.endswith("_active") else s + 10
+        for name, value in gate.items():
+            col = idx[name]
+            if value == "stale":
+                times[a : a + 5, col] = times[a, col] - 0.5
+            else:
+                values[a : a + 5, col] = value
+    events = compare_blocks(GATED, (t, values, times), 6900, [900, 1410, 3000, 3001, 5170, 6500])
+    reasons = [e.reason for e in events if e.wheel == "FL"]
+    expected = [r for _, r in GATES]
+    assert reasons == [*expected[:9], "short_pre_braking", expected[9], "short_pre_braking",
+                       expected[10]]  # fmt: skip
+    assert [e.reason for e in events if e.wheel == "FR"] == reasons
