@@ -167,3 +167,61 @@ def test_each_gate_rejects_its_event() -> None:
     assert reasons == [*expected[:9], "short_pre_braking", expected[9], "short_pre_braking",
                        expected[10]]  # fmt: skip
     assert [e.reason for e in events if e.wheel == "FR"] == reasons
+
+
+def test_the_fit_gets_the_events_window_and_the_wheels_state(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """What each event fit is given, from the drive's rows by hand: the rows from
+    ``pre_s`` (3 s) before the first wheel's event started to the last one's end, a
+    repeated speed sample once, speeds and pressures wheels x rows; braked the wheels
+    whose pressure rose above the threshold (0 bar: all four); the estimates before the
+    fit as its start; torque and slope (finite: 0 here); the driven rear wheels; the
+    load transfer of the front and rear axles (h/L 0.3, front share 0.4:
+    0.3 / (9.81 * 0.4) and -0.3 / (9.81 * 0.6) per m/s^2) and each wheel's learned lag."""
+    params = PROFILES["default"]
+    est = Estimator(params)
+    calls: list[tuple[Any, ...]] = []
+    real = estimator_module.fit_steps  # type: ignore[attr-defined]
+
+    def spy(*args: Any) -> Any:
+        state = est.state_dict()
+        calls.append((*args, [w.estimate for w in est.wheels], [state[w.name]["lag_s"]
+                      for w in est.wheels]))  # fmt: skip
+        return real(*args)
+
+    monkeypatch.setattr(estimator_module, "fit_steps", spy)
+    rows = _drive(est, SEED, N + 100, 0)
+    t, values, times = rows
+    events: list[EventResult] = []
+    for i in range(N):
+        est.store.values[:] = values[i].tolist()
+        est.store.times[:] = times[i].tolist()
+        events.extend(est.tick(float(t[i])))
+    assert len(calls) == 2 and len(events) == 8
+    idx = est.store.index
+    speed = [idx[f"speed_{w.name}"] for w in params.wheels]
+    press = [idx[f"pressure_{w.name}"] for w in params.wheels]
+    t_row = times[:, speed[0]]
+    new = t_row > np.maximum.accumulate(np.concatenate([[-np.inf], t_row[:-1]]))
+    g = 9.80665
+    for call, fitted in zip(calls, (events[:4], events[4:]), strict=True):
+        wt, v, p, braked, theta0, onset, tq, driven, sl, transfer, lags, est0, lag0 = call
+        t_from = min(e.t_start for e in fitted) - 3.0
+        t_to = max(e.t_end for e in fitted)
+        r = np.flatnonzero(new & (t_row >= t_from) & (t_row <= t_to))
+        np.testing.assert_array_equal(wt, t_row[r])
+        np.testing.assert_array_equal(v, values[r][:, speed].T)
+        np.testing.assert_array_equal(p, values[r][:, press].T)
+        assert braked.tolist() == [True] * 4
+        assert theta0.tolist() == est0 and onset is params.onset
+        assert tq is not None and sl is not None
+        assert tq.tolist() == [0.0] * len(r) and sl.tolist() == [0.0] * len(r)
+        assert driven.tolist() == [False, False, True, True]
+        np.testing.assert_allclose(
+            transfer, [0.3 / (g * 0.4)] * 2 + [-0.3 / (g * 0.6)] * 2, rtol=1e-3
+        )
+        assert lags.tolist() == lag0
+    assert calls[0][-2] == [0.4] * 4 and calls[0][-1] == [0.0] * 4
+    assert calls[1][-2] == [e.estimate_bar for e in events[:4]]
+    assert calls[1][-1] != [0.0] * 4  # the first fit's probes moved the lags
