@@ -225,3 +225,20 @@ def test_the_fit_gets_the_events_window_and_the_wheels_state(
     assert calls[0][-2] == [0.4] * 4 and calls[0][-1] == [0.0] * 4
     assert calls[1][-2] == [e.estimate_bar for e in events[:4]]
     assert calls[1][-1] != [0.0] * 4  # the first fit's probes moved the lags
+
+
+@pytest.mark.parametrize(("gap", "reason"), [(579, None), (580, "fit_window_lost")])
+def test_a_fit_needs_its_window_from_half_a_second_after_its_start(
+    gap: int, reason: str | None
+) -> None:
+    """A gap in the raw history (a no-value speed at one row) before the second event:
+    its fit needs the rows from ``pre_s`` before the event on, less at most 0.5 s. The
+    event starts at 58.306 s, its window at 55.306 s; the first row after the gap is at
+    55.800 s when the gap is row 579 (the fit runs), 55.810 s when it is row 580 (the
+    fit's events are dropped, all four), alike ticked one by one and in blocks."""
+    params = PROFILES["default"]
+    t, values, times = _drive(Estimator(params), SEED, N + 100, 0)
+    values[gap, Estimator(params).store.index["speed_RR"]] = math.nan
+    events = compare_blocks(params, (t, values, times), N, [gap, gap + 1, 1094, 1095])
+    assert [e.reason for e in events] == [None] * 4 + [reason] * 4
+    assert all(e.t_start == pytest.approx(58.306, abs=5e-4) for e in events[4:])
