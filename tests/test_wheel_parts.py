@@ -401,3 +401,121 @@ def test_an_empty_block_changes_nothing() -> None:
     block = w.update_many(empty, empty, empty, empty, codes, codes, np.zeros(0, bool), (None,))
     assert block.events == [] and block.spans == [] and block.marks == []
     assert w.state is WheelState.STALE
+
+
+# -- update_many against update, on hand-made streams ----------------------------------
+
+#: the gate codes of the streams below: 0 none, then these reasons
+CODES: tuple[str | None, ...] = (None, "abs_active", "accelerator_pressed")
+
+
+def _stream(n: int, events: list[tuple[int, int]], speed_drop_from: int = 10) -> list[list[float]]:
+    """Per tick [v, p, hard, soft, braking_raw]: at 50 km/h, and for each (first, length)
+    the standard event's pressure ramp (0.01 bar per tick up to 0.3) and, from its
+    ``speed_drop_from``-th tick, the speed falling 0.05 km/h per tick."""
+    rows = [[50.0, 0.0, 0, 0, 0] for _ in range(n)]
+    v = 50.0
+    for k in range(n):
+        for first, length in events:
+            i = k - first
+            if 0 <= i < length:
+                rows[k][1] = min(0.01 * (i + 1), 0.3)
+                if i >= speed_drop_from:
+                    v -= 0.05
+        rows[k][0] = v
+    return rows
+
+
+def _both(rows: list[list[float]], cuts: list[int]) -> list[tuple[int, EventResult]]:
+    """The stream through :meth:`WheelEstimator.update` one tick at a time and through
+    :meth:`WheelEstimator.update_many` in blocks cut at ``cuts``: the same events at the
+    same ticks, inside an event after the same ticks (the blocks' spans), the same state
+    after; returns (tick, event) of the ticks'."""
+    one, bulk = WheelEstimator("FL", SMALL), WheelEstimator("FL", SMALL)
+    expected: list[tuple[int, EventResult]] = []
+    inside: list[bool] = []
+    for k, (v, p, hard, soft, raw) in enumerate(rows):
+        out: list[EventResult] = []
+        one.update(DT * k, v, DT * k, p, DT * k, CODES[int(hard)], CODES[int(soft)], bool(raw), out)
+        expected.extend((k, e) for e in out)
+        inside.append(one.in_event)
+    a = np.array(rows)
+    t = DT * np.arange(len(rows))
+    got: list[tuple[int, EventResult]] = []
+    got_inside: list[bool] = []
+    for lo, hi in zip([0, *cuts], [*cuts, len(rows)], strict=True):
+        block = bulk.update_many(
+            a[lo:hi, 0], t[lo:hi], a[lo:hi, 1], t[lo:hi], a[lo:hi, 2].astype(np.int64),
+            a[lo:hi, 3].astype(np.int64), a[lo:hi, 4] > 0, CODES,
+        )  # fmt: skip
+        got.extend((lo + q, e) for q, evs in block.events for e in evs)
+        got_inside.extend(any(a <= q < b for a, b in block.spans) for q in range(hi - lo))
+    assert got == expected
+    assert got_inside == inside
+
+    def state(w: WheelEstimator) -> tuple[object, ...]:
+        return (w.in_event, w._k, w._dirty_until, w._dirty_reason, w._below, w._ev_reason,
+                w._dev_t, w.ref.values(), w.snapshot(), w.last_t, w.last_p)  # fmt: skip
+
+    assert state(bulk) == state(one)
+    return expected
+
+
+def test_a_gate_at_an_events_last_tick_rejects_it_and_one_after_does_not() -> None:
+    """A hard gate at the tick that ends an event (its END_HOLD-th sample at or below the
+    threshold, aligned tick 20 + 40 + 19, produced at tick 81) rejects the event; one at
+    the tick after is outside it: the event is accepted, the gate empties the reference."""
+    for gate, reason in ((81, "abs_active"), (82, None)):
+        rows = _stream(140, [(20, 40)])
+        rows[gate][2] = 1
+        for cuts in ([], [60], [81], [82], [83]):
+            ((k, ev),) = _both(rows, cuts)
+            assert k == 81 and ev.reason == reason
+
+
+def test_a_block_starting_with_a_gate_names_it() -> None:
+    """ABS at tick 25, then the accelerator at tick 33 only, at a block's first sample:
+    the next event, on a reference they emptied (4 samples after the accelerator's
+    2h, 5 needed), is rejected for the later gate (the block knows which gate was
+    last, also when it is its first sample)."""
+    rows = _stream(140, [(40, 40)])
+    rows[25][2] = 1
+    rows[33][3] = 2
+    for cuts in ([], [33], [34], [32, 33], [33, 34]):
+        ((_, ev),) = _both(rows, cuts)
+        assert ev.reason == "accelerator_pressed"
+
+
+def test_a_flicker_across_blocks_stays_one_event() -> None:
+    """The pressure back above the threshold for one sample 15 samples after the release
+    (raw tick 75, aligned at tick 77): the event goes on, and ends END_HOLD samples
+    after that one (aligned 95, at tick 97), also when a block starts with that sample."""
+    rows = _stream(200, [(20, 40)])
+    rows[75][1] = 0.2
+    for cuts in ([], [76], [77], [78], [74, 77, 78]):
+        evs = _both(rows, cuts)
+        assert [(k, e.accepted) for k, e in evs] == [(75 + END_HOLD + H, True)]
+
+
+def test_going_stale_ends_the_event_at_that_time() -> None:
+    w = WheelEstimator("FL", SMALL)
+    for k, (v, p, *_) in enumerate(_stream(40, [(20, 40)])):
+        _feed(w, k, v, p)
+    assert w.in_event
+    out: list[EventResult] = []
+    w.go_stale(0.75, out)
+    (ev,) = out
+    assert (ev.reason, ev.t_end, ev.t_start) == ("stale_inputs", 0.75, DT * 20)
+
+
+def test_restore_of_an_older_state_and_of_a_learned_lag() -> None:
+    """A state without an implausible count (an older apest's) starts with none; a
+    learned lag comes back as it was saved."""
+    w = WheelEstimator("FL", SMALL)
+    w.restore({"estimate": 0.5, "count": 1, "var": 0.0})
+    assert w.snapshot().implausible == 0 and w.state_dict()["implausible"] == 0
+    lagged = WheelEstimator("FL", LAGGED)
+    saved = {"estimate": 0.5, "count": 1, "var": 0.01, "lag_s": 0.02, "lag_h": 3.0,
+             "lag_hu": 0.06, "lag_n": 2, "implausible": 0}  # fmt: skip
+    lagged.restore(saved)
+    assert lagged.state_dict() == saved
