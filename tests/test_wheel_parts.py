@@ -405,14 +405,18 @@ def test_an_empty_block_changes_nothing() -> None:
 
 # -- update_many against update, on hand-made streams ----------------------------------
 
-#: the gate codes of the streams below: 0 none, then these reasons
-CODES: tuple[str | None, ...] = (None, "abs_active", "accelerator_pressed")
+#: the gate codes of the streams below: 0 none, then these reasons (any codes will do)
+CODES: tuple[str | None, ...] = (None, "accelerator_pressed", "abs_active")
+ACC, ABS = 1, 2
 
 
 def _stream(n: int, events: list[tuple[int, int]], speed_drop_from: int = 10) -> list[list[float]]:
-    """Per tick [v, p, hard, soft, braking_raw]: at 50 km/h, and for each (first, length)
-    the standard event's pressure ramp (0.01 bar per tick up to 0.3) and, from its
-    ``speed_drop_from``-th tick, the speed falling 0.05 km/h per tick."""
+    """Per tick [v, p, hard, soft, braking_raw]: about 50 km/h (a wiggle of 0.01 km/h,
+    so that each acceleration in the reference is another, far from a deviation), and
+    for each (first, length) the standard event's pressure ramp (0.01 bar per tick up
+    to 0.3) and, from its ``speed_drop_from``-th tick, the speed falling 0.05 km/h per
+    tick (the deviation then at aligned sample first + speed_drop_from - 2, found at
+    tick first + speed_drop_from)."""
     rows = [[50.0, 0.0, 0, 0, 0] for _ in range(n)]
     v = 50.0
     for k in range(n):
@@ -422,23 +426,30 @@ def _stream(n: int, events: list[tuple[int, int]], speed_drop_from: int = 10) ->
                 rows[k][1] = min(0.01 * (i + 1), 0.3)
                 if i >= speed_drop_from:
                     v -= 0.05
-        rows[k][0] = v
+        rows[k][0] = v + 0.01 * math.sin(k)
     return rows
+
+
+def _state(w: WheelEstimator) -> tuple[object, ...]:
+    return (w.in_event, w._k, w._dirty_until, w._dirty_reason, w._below, w._ev_reason,
+            w._dev_t, w.ref.values(), w.snapshot(), w.last_t, w.last_p)  # fmt: skip
 
 
 def _both(rows: list[list[float]], cuts: list[int]) -> list[tuple[int, EventResult]]:
     """The stream through :meth:`WheelEstimator.update` one tick at a time and through
     :meth:`WheelEstimator.update_many` in blocks cut at ``cuts``: the same events at the
     same ticks, inside an event after the same ticks (the blocks' spans), the same state
-    after; returns (tick, event) of the ticks'."""
+    after each block; returns (tick, event) of the ticks'."""
     one, bulk = WheelEstimator("FL", SMALL), WheelEstimator("FL", SMALL)
     expected: list[tuple[int, EventResult]] = []
     inside: list[bool] = []
+    states = []
     for k, (v, p, hard, soft, raw) in enumerate(rows):
         out: list[EventResult] = []
         one.update(DT * k, v, DT * k, p, DT * k, CODES[int(hard)], CODES[int(soft)], bool(raw), out)
         expected.extend((k, e) for e in out)
         inside.append(one.in_event)
+        states.append(_state(one))
     a = np.array(rows)
     t = DT * np.arange(len(rows))
     got: list[tuple[int, EventResult]] = []
@@ -450,14 +461,9 @@ def _both(rows: list[list[float]], cuts: list[int]) -> list[tuple[int, EventResu
         )  # fmt: skip
         got.extend((lo + q, e) for q, evs in block.events for e in evs)
         got_inside.extend(any(a <= q < b for a, b in block.spans) for q in range(hi - lo))
+        assert _state(bulk) == states[hi - 1], (lo, hi)
     assert got == expected
     assert got_inside == inside
-
-    def state(w: WheelEstimator) -> tuple[object, ...]:
-        return (w.in_event, w._k, w._dirty_until, w._dirty_reason, w._below, w._ev_reason,
-                w._dev_t, w.ref.values(), w.snapshot(), w.last_t, w.last_p)  # fmt: skip
-
-    assert state(bulk) == state(one)
     return expected
 
 
@@ -467,7 +473,7 @@ def test_a_gate_at_an_events_last_tick_rejects_it_and_one_after_does_not() -> No
     the tick after is outside it: the event is accepted, the gate empties the reference."""
     for gate, reason in ((81, "abs_active"), (82, None)):
         rows = _stream(140, [(20, 40)])
-        rows[gate][2] = 1
+        rows[gate][2] = ABS
         for cuts in ([], [60], [81], [82], [83]):
             ((k, ev),) = _both(rows, cuts)
             assert k == 81 and ev.reason == reason
@@ -479,8 +485,8 @@ def test_a_block_starting_with_a_gate_names_it() -> None:
     2h, 5 needed), is rejected for the later gate (the block knows which gate was
     last, also when it is its first sample)."""
     rows = _stream(140, [(40, 40)])
-    rows[25][2] = 1
-    rows[33][3] = 2
+    rows[25][2] = ABS
+    rows[33][3] = ACC
     for cuts in ([], [33], [34], [32, 33], [33, 34]):
         ((_, ev),) = _both(rows, cuts)
         assert ev.reason == "accelerator_pressed"
@@ -519,3 +525,66 @@ def test_restore_of_an_older_state_and_of_a_learned_lag() -> None:
              "lag_hu": 0.06, "lag_n": 2, "implausible": 0}  # fmt: skip
     lagged.restore(saved)
     assert lagged.state_dict() == saved
+
+
+@pytest.mark.parametrize(
+    ("gates", "reason"),
+    [
+        ({50: (0, ACC)}, "accelerator_pressed"),  # a soft gate at the deviation's tick
+        ({51: (0, ACC)}, None),  # ... at the tick after: too late to matter
+        ({44: (ABS, 0), 45: (0, ACC), 47: (ABS, 0)}, "abs_active"),  # the first gate names it
+        ({44: (0, ACC), 45: (ABS, 0), 47: (ABS, 0)}, "accelerator_pressed"),
+        ({43: (0, ACC), 46: (ABS, ACC)}, "accelerator_pressed"),
+        ({46: (ABS, ACC)}, "abs_active"),  # hard and soft at one tick: the hard one
+        ({55: (0, ACC), 58: (0, ACC)}, None),  # soft ones after the deviation
+        ({55: (ABS, 0)}, "abs_active"),  # a hard one: the whole event
+    ],
+)
+def test_gates_inside_an_event_in_blocks(gates: dict[int, tuple[int, int]], reason: str) -> None:
+    """The event of ticks 40 - 79 (on at tick 42) finds its deviation at tick 50: a soft
+    gate up to that tick rejects it, a hard one anywhere in it; the first gate names it,
+    alike in blocks cut before, at and after the gates and the deviation."""
+    rows = _stream(140, [(40, 40)])
+    for k, (hard, soft) in gates.items():
+        rows[k][2], rows[k][3] = hard, soft
+    for cuts in ([], [45], [46], [47], [50], [51], [52], [44, 46, 56]):
+        ((_, ev),) = _both(rows, cuts)
+        assert ev.reason == reason
+
+
+def test_a_flicker_inside_a_block_restarts_the_count() -> None:
+    """Blocks that hold the one-sample flicker of the test above (or start with it) and
+    end before the event does: the count of samples below restarts after it."""
+    rows = _stream(200, [(20, 40)])
+    rows[75][1] = 0.2
+    for cuts in ([70, 85], [77, 85], [70, 77, 90], [77, 78, 96]):
+        evs = _both(rows, cuts)
+        assert [(k, e.accepted) for k, e in evs] == [(75 + END_HOLD + H, True)]
+
+
+def test_the_reference_after_an_event_without_deviation() -> None:
+    """An event that never deviates leaves the reference clean: it refills from the
+    sample after the event's last (blocks cut a few samples after it, at tick 81)."""
+    rows = _stream(140, [(20, 40)], speed_drop_from=99)
+    for cuts in ([], [84], [82, 86], [81, 83]):
+        ((k, ev),) = _both(rows, cuts)
+        assert (k, ev.reason) == (81, "no_deviation")
+
+
+def test_the_reference_refills_after_a_gate_in_a_block() -> None:
+    """A gate at tick 30 outside events: the reference refills from tick 35 on; blocks
+    that end a few samples later hold just those."""
+    rows = _stream(60, [])
+    rows[30][3] = ACC
+    for cuts in ([36], [37, 39], [31, 40], [30, 35]):
+        assert _both(rows, cuts) == []
+
+
+def test_a_gate_in_a_block_without_accelerations_is_remembered() -> None:
+    """A gate at tick 1, in a first block of two samples (no acceleration yet): the event
+    starting at tick 7 on a short reference is rejected for it."""
+    rows = _stream(80, [(5, 30)])
+    rows[1][3] = ACC
+    for cuts in ([2], [1, 2], [3]):
+        ((_, ev),) = _both(rows, cuts)
+        assert ev.reason == "accelerator_pressed"
