@@ -89,7 +89,8 @@ def test_a_fit_that_raises_drops_its_events_with_the_traceback(
         assert e.detail is not None
         first, *frames = e.detail.splitlines()
         assert first == head
-        assert frames[0].endswith("in _guarded")  # where the fault was caught
+        # where the fault was caught (its name is mangled in a mutation run)
+        assert "_guarded" in frames[0].rpartition(", in ")[2]
         assert frames[-1].endswith(innermost)
         assert all(f.startswith('  File "') and ", line " in f for f in frames)
         assert frames[-1].split(", line ")[1].split(",")[0].isdigit()

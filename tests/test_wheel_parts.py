@@ -105,9 +105,13 @@ def test_cusum_without_a_deviation() -> None:
 # -- the filters and what a wheel publishes -----------------------------------------------
 
 
-def _observations(rig: Rig) -> list[float]:
+def _observations(
+    rig: Rig, slow_froms: tuple[int, ...] = (10, 10, 30, 30, 30, 12, 10)
+) -> list[float]:
+    """The observations of standard events whose speed falls from these samples on (each
+    0.01 bar * (slow_from - 1))."""
     out = []
-    for slow_from in (10, 10, 30, 30, 30, 12, 10):
+    for slow_from in slow_froms:
         _, evs = rig.brake(pre=30, slow_from=slow_from)
         assert len(evs) == 1 and evs[0].pressure_bar is not None
         out.append(evs[0].pressure_bar)
@@ -135,22 +139,28 @@ def test_the_variance_filter_is_built_from_the_params() -> None:
 
 
 def test_the_change_filter_is_built_from_the_params() -> None:
-    """As above, for the change-aware filter and its two thresholds."""
+    """As above, for the change-aware filter and its two thresholds: observations that
+    rise by 0.02 bar ten times, then stay at 0.27 bar fifteen times, switch it to
+    tracking (evidence 0.7) and back to averaging (0.4); with the default thresholds it
+    would not have switched, and with a steady one of 3 it would still be tracking."""
     f = {
         "kind": "change",
         "initial_bar": 0.2,
         "initial_spread_bar": 0.3,
         "process_noise_bar": 0.02,
-        "gate_sigma": 2.5,
+        "gate_sigma": 10.0,
         "min_observation_std_bar": 0.05,
         "change_threshold": 0.7,
         "steady_threshold": 0.4,
     }
     rig = Rig(small_params(filter=f))
-    alone = ChangeAwareFilter(0.2, 0.3, 0.02, 2.5, 0.05, 0.7, 0.4)
-    for p in _observations(rig):
+    alone = ChangeAwareFilter(0.2, 0.3, 0.02, 10.0, 0.05, 0.7, 0.4)
+    changing = []
+    for p in _observations(rig, (10, 12, 14, 16, 18, 20, 22, 24, 26, 28, *[28] * 15)):
         alone.update(p)
+        changing.append(alone.changing)
     assert rig.wheel.filter.state() == alone.state()
+    assert changing[9] and not changing[-1]
 
 
 def test_an_outlier_is_rejected_and_not_observed() -> None:
@@ -588,3 +598,117 @@ def test_a_gate_in_a_block_without_accelerations_is_remembered() -> None:
     for cuts in ([2], [1, 2], [3]):
         ((_, ev),) = _both(rows, cuts)
         assert ev.reason == "accelerator_pressed"
+
+
+# -- how the configuration reaches the wheel's parts -------------------------------------
+
+
+def test_the_derivative_divides_by_the_speed_samples_times() -> None:
+    """With ``use_timestamps`` the acceleration divides by the two speed samples' own
+    times (jittered here); without, by 2 h dt (dt = 0.02 s here)."""
+    stamped = WheelEstimator("FL", small_params(derivative={"h": 2, "use_timestamps": True}))
+    fixed = WheelEstimator("FL", small_params(dt=0.02, stale_after_s=0.2))
+    v = [50.0 - 0.05 * k for k in range(12)]
+    t = [0.01 * k + 0.001 * (k % 3) for k in range(12)]  # 11 - 7: 0.041 s
+    out: list[EventResult] = []
+    for k in range(12):
+        stamped.update(t[k], v[k], t[k], 0.0, t[k], None, None, False, out)
+        fixed.update(t[k], v[k], t[k], 0.0, t[k], None, None, False, out)
+    assert stamped.last_acc == pytest.approx((v[11] - v[7]) / (3.6 * (t[11] - t[7])), rel=1e-12)
+    assert fixed.last_acc == pytest.approx((v[11] - v[7]) / (3.6 * 4 * 0.02), rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("start", "ramp", "reason", "dev"), [(40, 9, None, 38), (40, 6, "no_deviation", None),
+                                         (32, 9, None, 30)]
+)  # fmt: skip
+def test_cusum_alarms_at_its_configured_threshold(
+    start: int, ramp: int, reason: str | None, dev: int | None
+) -> None:
+    """CUSUM with k = 0.2 and arl0 = 50 at a variance factor of 3: h = 6.15 (Siegmund).
+    The reference is noise-free (std floored at 1 m/s^2, mean 0); inside the event (on
+    at aligned sample 30) the speed falls 0.036 km/h per tick for ``ramp`` ticks from
+    tick ``start``: the aligned accelerations are -0.25, -0.5, -0.75 (ramping in), -1
+    (ramp - 3 times), -0.75, -0.5, -0.25 m/s^2 from aligned sample start - 2 on, so S
+    reaches 1.8 + 0.8 (ramp - 3): 6.6 for 9 ticks (an alarm, the change at that first
+    falling sample; from tick 32 it is the event's first, and the alarm comes 7 samples
+    later), 4.2 for 6 (none). With the default arl0 (h = 38.6) or k (0.5: S 3.5 < h =
+    3.91) the first would not alarm, with the default variance factor (h = 3.68) the
+    second would."""
+    det = {"method": "cusum", "cusum_k": 0.2, "cusum_arl0": 50.0, "cusum_variance_factor": 3.0}
+    w = WheelEstimator("FL", small_params(detector=det, reference={"min_std": 1.0}))
+    out: list[EventResult] = []
+    v = 50.0
+    for k in range(100):
+        if start <= k < start + ramp:
+            v -= 0.036
+        out += _feed(w, k, v, 0.3 if 30 <= k < 70 else 0.0)
+    (ev,) = out
+    assert ev.reason == reason
+    if dev is not None:
+        assert ev.t == DT * dev and ev.pressure_bar == 0.3
+
+
+def test_cusum_finds_a_change_at_the_events_first_sample() -> None:
+    """The speed falling from the event's first sample on: the change is its first."""
+    rig = Rig(small_params(detector={"method": "cusum"}, filter={"plausible_min_bar": 0.0}))
+    e0, (ev,) = rig.brake(slow_from=2)
+    assert ev.accepted and ev.t == pytest.approx(rig.t(e0)) and ev.t == ev.t_start
+    assert ev.pressure_bar == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize(("side", "reason"), [("lower", "no_deviation"), ("both", None)])
+def test_weco_side_lower_ignores_a_wheel_speeding_up(side: str, reason: str | None) -> None:
+    """The configured WECO side reaches the rules: a wheel that speeds up while braked
+    deviates on both sides only."""
+    rig = Rig(small_params(weco={"rules": (1,), "side": side}))
+    _, (ev,) = rig.brake(decel=-0.05)
+    assert ev.reason == reason
+
+
+def test_the_fixed_filter_starts_from_the_configured_spread() -> None:
+    """The fixed filter's spread is the configured initial one until two observations."""
+    rig = Rig(small_params(filter={"initial_spread_bar": 0.25}))
+    assert rig.wheel.snapshot().spread == 0.25
+    rig.brake()
+    assert rig.wheel.snapshot().spread == 0.25
+
+
+def test_the_second_fit_takes_the_lag_less_its_dead_zone() -> None:
+    """After the first fit the lag is 0.0029 s (above); the second fit was taken at that
+    less the dead zone, 0.0019 s, with the same probes: the step 1/300 s again, the sums
+    decayed by the memory 0.9: curvature 0.9 * 2500 + 2500 = 4750 and
+    0.9 * 2500 / 300 + 2500 * (0.0019 + 1/300) = 20.583, so the lag is
+    round(20.583 / (4750 + 400), 4) = 0.004 s (0.0045 without the dead zone)."""
+    w = WheelEstimator("FL", LAGGED)
+    fit = WheelFit(0.5, 0.0004, 1.0, 1.23, True, probe=(5.0, 1.0, 3.0), rate=2.0)
+    out: list[EventResult] = []
+    w.resolve([EV], fit, out)
+    w.resolve([EV], fit, out)
+    assert w.state_dict()["lag_s"] == 0.004 and w.state_dict()["lag_n"] == 2
+
+
+def test_a_new_wheel_before_any_sample() -> None:
+    """What a wheel shows before its first aligned sample: not in an event, the trace
+    values at 0 (the observer's: nothing while it has not settled)."""
+    for params in (SMALL, OBSERVER):
+        w = WheelEstimator("FL", params)
+        assert w.in_event is False
+        assert (w.last_t, w.last_acc, w.last_p) == (0.0, 0.0, 0.0)
+    w = WheelEstimator("FL", OBSERVER)
+    for k in range(30):  # not settled yet (43 samples)
+        _feed(w, k, 50.0 - 0.01 * k, 0.0)
+    assert w.ref.count == 0 and (w.last_t, w.last_acc) == (0.0, 0.0)
+
+
+def test_rejected_events_say_so_and_name_their_rule() -> None:
+    """Rejected events are ``accepted is False`` (not merely falsy), an implausible or a
+    short-reference one still with the rule that found its deviation; the wheel is out
+    of the event after each."""
+    rig = Rig(small_params(filter={"plausible_max_bar": 0.05}))
+    _, (short,) = rig.brake(pre=5)
+    _, (implausible,) = rig.brake(pre=30)
+    assert (short.reason, implausible.reason) == ("short_pre_braking", "implausible_observation")
+    for ev in (short, implausible):
+        assert ev.accepted is False and ev.rule == 1
+    assert rig.wheel.in_event is False
