@@ -20,7 +20,7 @@ from test_tick_many import _drive, compare_blocks
 
 import apest.core.estimator as estimator_module
 from apest.config import PROFILES
-from apest.core.estimator import Estimator
+from apest.core.estimator import Estimator, FitHook
 from apest.core.event import EventResult
 from apest.core.params import EventParams, WheelSpec
 
@@ -243,3 +243,50 @@ def test_a_fit_needs_its_window_from_half_a_second_after_its_start(
     events = compare_blocks(params, (t, values, times), N, [gap, gap + 1, 1094, 1095])
     assert [e.reason for e in events] == [None] * 4 + [reason] * 4
     assert all(e.t_start == pytest.approx(58.306, abs=5e-4) for e in events[4:])
+
+
+def _slow(ticks: dict[int, int]) -> FitHook:
+    """A fit hook that makes fit n take ``ticks[n]`` ticks more (a fit's steps as the
+    daemon's fault injection wraps them, :mod:`apest.daemon.inject`)."""
+
+    def hook(n: int, job: Generator[None, None, Any]) -> Generator[None, None, Any]:
+        for _ in range(ticks.get(n, 0)):
+            yield
+        return (yield from job)
+
+    return hook
+
+
+def test_slow_fits_in_blocks() -> None:
+    """The undisturbed default drive 3 of 2700 rows fits four times (at rows 597, 1114,
+    1569 and 2111, the row its events end). With the first fit taking 600 ticks more,
+    the second's events wait until it settles (row 1198) and it starts the row after;
+    that one takes 450 more, so the third's wait too (until row 1650); the fourth takes
+    400 more, past the block's end. Ticked one by one and in blocks (cut inside the
+    long fits, where they settle, where events end, or not at all), the events and the
+    state are the same."""
+    params = PROFILES["default"]
+    rows = _drive(Estimator(params), 3, 2700, 0)
+    hook = _slow({1: 600, 2: 450, 4: 400})
+    for cuts in ([], [700, 1000, 1198, 1199, 1200, 1570], [1114, 1115, 1650, 1651, 2112, 2399]):
+        events = compare_blocks(params, rows, 2400, cuts, hook)
+        assert [e.reason for e in events] == [None] * 12  # the fourth settles at 2512
+
+
+def test_the_fits_after_a_lost_window_in_the_same_block() -> None:
+    """Drive 3 (fits at rows 597, 1114, 1569, 2111) with a gap at row 800, 1.5 s into the
+    second event's window (from 55.456 s): its events are dropped at once (but RR's,
+    the wheel whose speed the gap is: its reference is then too short), and the two
+    fits after it run, in one block as tick by tick."""
+    params = PROFILES["default"]
+    t, values, times = _drive(Estimator(params), 3, 2700, 0)
+    values[800, Estimator(params).store.index["speed_RR"]] = math.nan
+    events = compare_blocks(params, (t, values, times), 2400, [])
+    by_wheel = {w: [e.reason for e in events if e.wheel == w] for w in ("FL", "FR", "RL", "RR")}
+    lost = [None, "fit_window_lost", None, None]
+    assert by_wheel == {
+        "FL": lost,
+        "FR": lost,
+        "RL": lost,
+        "RR": [None, "short_pre_braking", None, None],
+    }

@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from apest.config import PROFILES
-from apest.core.estimator import Estimator, Marks
+from apest.core.estimator import Estimator, FitHook, Marks
 from apest.core.event import EventResult
 from apest.core.inputs import InputName
 from apest.core.params import EstimatorParams, EventParams, WecoParams
@@ -179,12 +179,18 @@ def check_blocks(
 
 
 def compare_blocks(
-    params: EstimatorParams, rows: Rows, n: int, cuts: list[int]
+    params: EstimatorParams,
+    rows: Rows,
+    n: int,
+    cuts: list[int],
+    fit_hook: FitHook | None = None,
 ) -> list[EventResult]:
     """The first ``n`` rows ticked one by one and in blocks cut at ``cuts`` give the same
     events at the same rows, what each wheel publishes after every row and the state
-    left behind (the rows after ``n`` then ticked alike by both); returns the events."""
+    left behind (the rows after ``n`` then ticked alike by both); returns the events.
+    ``fit_hook``: each estimator's (:attr:`Estimator.fit_hook`)."""
     one, bulk = Estimator(params), Estimator(params)
+    one.fit_hook = bulk.fit_hook = fit_hook
     expected: list[tuple[int, list[EventResult]]] = []
     published = []
     for i in range(n):
