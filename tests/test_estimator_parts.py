@@ -10,6 +10,7 @@ the gates: one here has each gate the estimator knows, each before its own event
 from __future__ import annotations
 
 import dataclasses
+import linecache
 import math
 from collections.abc import Generator
 from typing import Any
@@ -22,6 +23,7 @@ import apest.core.estimator as estimator_module
 from apest.config import PROFILES
 from apest.core.estimator import Estimator, FitHook
 from apest.core.event import EventResult
+from apest.core.inputs import VEHICLE_INPUTS
 from apest.core.params import EventParams, WheelSpec
 
 #: the default profile's undisturbed drive 7777 of 1300 rows fits twice: at rows 501
@@ -290,3 +292,146 @@ def test_the_fits_after_a_lost_window_in_the_same_block() -> None:
         "RL": lost,
         "RR": [None, "short_pre_braking", None, None],
     }
+
+
+def test_the_history_in_blocks() -> None:
+    """The event fit's raw history built in blocks as tick by tick: a vehicle without
+    torque and slope inputs, a short history (5 s: a block's later rows push its
+    oldest out), FR's speed samples 1 ms after FL's (a row's time is the first wheel's),
+    blocks cut at repeated speed samples (a row kept once) or not at all. Drive 3's four
+    fits are all accepted."""
+    params = dataclasses.replace(
+        PROFILES["default"], onset=dataclasses.replace(PROFILES["default"].onset, buffer_s=5.0)
+    )
+    inputs = [n for n in VEHICLE_INPUTS if n not in ("wheel_torque", "road_slope")]
+    est = Estimator(params, inputs)
+    t, values, times = _drive(est, 3, 2700, 0)
+    times[:, est.store.index["speed_FR"]] += 0.001
+    repeated = [536, 549, 563, 1077, 1083, 2143, 2149]
+    speed = times[:, est.store.index["speed_FL"]]
+    assert all(speed[r] == speed[r - 1] for r in repeated)
+    for cuts in ([], repeated):
+        events = compare_blocks(params, (t, values, times), 2400, cuts, inputs=inputs)
+        assert [e.reason for e in events] == [None] * 16
+
+
+def test_the_fit_without_lags_torque_or_slope(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What the second fit of drive 7777 is given when RR's pressure stays at 0 in its
+    event (RR is not braked: no event of its own), the torque and the slope have a
+    no-value row in its window (so neither is given), the lag is not learned (0 for
+    each wheel) and the axles' load transfer is off (none given)."""
+    base = PROFILES["default"]
+    params = dataclasses.replace(
+        base, onset=dataclasses.replace(base.onset, lag_probe_s=0.0, load_transfer=False)
+    )
+    est = Estimator(params)
+    calls: list[tuple[Any, ...]] = []
+    real = estimator_module.fit_steps  # type: ignore[attr-defined]
+
+    def spy(*args: Any) -> Any:
+        calls.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(estimator_module, "fit_steps", spy)
+    t, values, times = _drive(est, SEED, N + 100, 0)
+    idx = est.store.index
+    values[700:, idx["pressure_RR"]] = 0.0
+    values[900, idx["wheel_torque"]] = math.nan
+    values[901, idx["road_slope"]] = math.nan
+    events: list[EventResult] = []
+    for i in range(N):
+        est.store.values[:] = values[i].tolist()
+        est.store.times[:] = times[i].tolist()
+        events.extend(est.tick(float(t[i])))
+    assert [e.wheel for e in events] == ["FL", "FR", "RL", "RR", "FL", "FR", "RL"]
+    (_, _, _, braked, _, _, tq, _, sl, transfer, lags), second = calls
+    assert braked.tolist() == [True] * 4 and tq is not None and sl is not None
+    assert transfer is None and lags.tolist() == [0.0] * 4
+    _, _, _, braked, _, _, tq, _, sl, transfer, lags = second
+    assert braked.tolist() == [True, True, True, False]
+    assert tq is None and sl is None and transfer is None and lags.tolist() == [0.0] * 4
+    assert est.fits_started == 2
+
+
+def test_a_fit_starting_at_a_gap_has_no_window() -> None:
+    """A no-value speed at the very row the second fit starts (1094): the history is
+    empty there, the fit's events are dropped at once, in blocks as tick by tick (RR's
+    event, whose speed it is, ends there as stale_inputs)."""
+    params = PROFILES["default"]
+    t, values, times = _drive(Estimator(params), SEED, N + 100, 0)
+    values[1094, Estimator(params).store.index["speed_RR"]] = math.nan
+    for cuts in ([], [1094], [1000, 1095]):
+        events = compare_blocks(params, (t, values, times), N, cuts)
+        assert [e.reason for e in events[:4]] == [None] * 4
+        assert sorted((e.wheel, e.reason) for e in events[4:]) == [
+            ("FL", "fit_window_lost"), ("FR", "fit_window_lost"), ("RL", "fit_window_lost"),
+            ("RR", "stale_inputs"),
+        ]  # fmt: skip
+
+
+def test_inputs_go_stale_just_after_their_max_age() -> None:
+    """On a binary time grid (ticks 1/128 s apart, stale_after_s = 0.125 s: 16 ticks,
+    exactly), inputs whose samples stop arriving are fresh up to and including 16
+    ticks of age and stale from 17, for a wheel's speed and pressure (the wheel goes
+    stale) and for a gate (it is violated), in blocks as tick by tick."""
+    params = dataclasses.replace(PROFILES["thesis"], stale_after_s=0.125)
+    est = Estimator(params)
+    t, values, times = _drive(est, 17, 2700, 0)
+    t = 50.0 + np.arange(len(t)) / 128.0
+    times = np.repeat(t[:, None], times.shape[1], axis=1)
+    idx = est.store.index
+    for name, first in (("speed_FL", 1000), ("pressure_FR", 1500), ("abs_active", 1200),
+                        ("accelerator_pedal", 1700)):  # fmt: skip
+        times[first : first + 40, idx[name]] = t[first]
+    one = Estimator(params)
+    stale = []
+    for i in range(1000, 1040):
+        one.store.values[:] = values[i].tolist()
+        one.store.times[:] = times[i].tolist()
+        one.tick(float(t[i]))
+        stale.append(one.wheels[0].stale)
+    assert stale == [False] * 17 + [True] * 23
+    one.store.times[idx["accelerator_pedal"]] = t[1700]
+    assert one._input_problem(idx["accelerator_pedal"], t[1716]) is None
+    assert one._input_problem(idx["accelerator_pedal"], t[1717]) == "stale_inputs"
+    # the first event (on from row 322): ABS's samples stop for 17 ticks inside it, up
+    # to an age of exactly 16 ticks: never stale, the event is accepted
+    p = values[:, idx["pressure_FL"]]
+    first = int(np.flatnonzero(p > 0.0)[0])
+    assert first == 322
+    times[first + 60 : first + 77, idx["abs_active"]] = t[first + 60]
+    for cuts in ([], [1010, 1017, 1018, 1216, 1217, 1516, 1518, 1716, 1717]):
+        events = compare_blocks(params, (t, values, times), 2400, cuts)
+        assert events[0].reason is None
+
+
+def test_a_fits_traceback_reads_no_source(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The detail of a fit that raised names file, line and function without reading a
+    source line (the core does no I/O)."""
+
+    def no_reading(*args: object) -> str:
+        raise AssertionError("a source line was read")
+
+    def fails() -> None:
+        raise ValueError("boom")
+
+    try:
+        fails()
+    except ValueError as exc:
+        with monkeypatch.context() as m:
+            m.setattr(linecache, "getline", no_reading)
+            detail = estimator_module._describe(exc)
+    head, *frames = detail.splitlines()
+    assert head == "ValueError: boom" and frames[-1].endswith("in fails")
+
+
+def test_restore_takes_each_known_wheels_state() -> None:
+    est = Estimator(PROFILES["thesis"])
+    state = est.state_dict()
+    assert set(state) == {"FL", "FR", "RL", "RR"}
+    state["RL"] = {"estimate": 0.7, "count": 3, "var": 0.0, "implausible": 1}
+    other = Estimator(PROFILES["thesis"])
+    other.restore({**state, "XX": {"estimate": 9.0}})
+    assert other.state_dict() == state
+    with pytest.raises(ValueError):
+        other.restore({"FL": {"estimate": 0.4, "count": 1, "var": 0.0, "implausible": -1}})

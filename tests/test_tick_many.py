@@ -184,12 +184,14 @@ def compare_blocks(
     n: int,
     cuts: list[int],
     fit_hook: FitHook | None = None,
+    inputs: list[str] | None = None,
 ) -> list[EventResult]:
     """The first ``n`` rows ticked one by one and in blocks cut at ``cuts`` give the same
     events at the same rows, what each wheel publishes after every row and the state
     left behind (the rows after ``n`` then ticked alike by both); returns the events.
-    ``fit_hook``: each estimator's (:attr:`Estimator.fit_hook`)."""
-    one, bulk = Estimator(params), Estimator(params)
+    ``fit_hook``: each estimator's (:attr:`Estimator.fit_hook`); ``inputs``: the vehicle
+    inputs they have (default: all, as the rows' columns)."""
+    one, bulk = Estimator(params, inputs), Estimator(params, inputs)
     one.fit_hook = bulk.fit_hook = fit_hook
     expected: list[tuple[int, list[EventResult]]] = []
     published = []
