@@ -230,7 +230,7 @@ def test_the_fit_gets_the_events_window_and_the_wheels_state(
     assert calls[1][-1] != [0.0] * 4  # the first fit's probes moved the lags
 
 
-@pytest.mark.parametrize(("gap", "reason"), [(579, None), (580, "fit_window_lost")])
+@pytest.mark.parametrize(("gap", "reason"), [(579, None), (580, "fit_window_lost"), (580, None)])
 def test_a_fit_needs_its_window_from_half_a_second_after_its_start(
     gap: int, reason: str | None
 ) -> None:
@@ -238,10 +238,15 @@ def test_a_fit_needs_its_window_from_half_a_second_after_its_start(
     its fit needs the rows from ``pre_s`` before the event on, less at most 0.5 s. The
     event starts at 58.306 s, its window at 55.306 s; the first row after the gap is at
     55.800 s when the gap is row 579 (the fit runs), 55.810 s when it is row 580 (the
-    fit's events are dropped, all four), alike ticked one by one and in blocks."""
+    fit's events are dropped, all four), alike ticked one by one and in blocks; and
+    with that row's time set to exactly 0.5 s after the window's start, the fit runs."""
     params = PROFILES["default"]
+    idx = Estimator(params).store.index
     t, values, times = _drive(Estimator(params), SEED, N + 100, 0)
-    values[gap, Estimator(params).store.index["speed_RR"]] = math.nan
+    values[gap, idx["speed_RR"]] = math.nan
+    if reason is None and gap == 580:
+        t_from = min(e.t_start for e in compare_blocks(params, (t, values, times), N, [])[4:])
+        times[581, idx["speed_FL"]] = (t_from - 3.0) + 0.5
     events = compare_blocks(params, (t, values, times), N, [gap, gap + 1, 1094, 1095])
     assert [e.reason for e in events] == [None] * 4 + [reason] * 4
     assert all(e.t_start == pytest.approx(58.306, abs=5e-4) for e in events[4:])
@@ -296,14 +301,16 @@ def test_the_fits_after_a_lost_window_in_the_same_block() -> None:
 
 def test_the_history_in_blocks() -> None:
     """The event fit's raw history built in blocks as tick by tick: a vehicle without
-    torque and slope inputs, a short history (5 s: a block's later rows push its
+    torque, slope and accelerator inputs (no vehicle soft gate), a short history (5 s: a block's later rows push its
     oldest out), FR's speed samples 1 ms after FL's (a row's time is the first wheel's),
     blocks cut at repeated speed samples (a row kept once) or not at all. Drive 3's four
     fits are all accepted."""
     params = dataclasses.replace(
         PROFILES["default"], onset=dataclasses.replace(PROFILES["default"].onset, buffer_s=5.0)
     )
-    inputs = [n for n in VEHICLE_INPUTS if n not in ("wheel_torque", "road_slope")]
+    inputs = [
+        n for n in VEHICLE_INPUTS if n not in ("wheel_torque", "road_slope", "accelerator_pedal")
+    ]
     est = Estimator(params, inputs)
     t, values, times = _drive(est, 3, 2700, 0)
     times[:, est.store.index["speed_FR"]] += 0.001
@@ -435,3 +442,46 @@ def test_restore_takes_each_known_wheels_state() -> None:
     assert other.state_dict() == state
     with pytest.raises(ValueError):
         other.restore({"FL": {"estimate": 0.4, "count": 1, "var": 0.0, "implausible": -1}})
+
+
+def test_the_fit_waits_for_the_last_wheel_in_an_event() -> None:
+    """Drive 7777's second event with RR braked 12 rows longer (its event ends at row
+    1105, the others' at 1094) and RR's speed missing for a row before it (RR's own
+    reference too short: rejected; the raw history lost): the fit of the other three
+    starts only when RR's event is over, at row 1105 (and is dropped at once, its window
+    lost), also in a block that starts at that row with their events waiting from the
+    block before."""
+    params = PROFILES["default"]
+    idx = Estimator(params).store.index
+    t, values, times = _drive(Estimator(params), SEED, N + 100, 0)
+    values[1021:1036, idx["pressure_RR"]] = 0.05  # the others' pressure is 0 from 1025
+    values[871, idx["speed_RR"]] = math.nan
+    for cuts in ([], [1000], [1105], [1094, 1105]):
+        events = compare_blocks(params, (t, values, times), N, cuts)
+        assert [(e.wheel, e.reason) for e in events[4:]] == [
+            ("RR", "short_pre_braking"), ("FL", "fit_window_lost"),
+            ("FR", "fit_window_lost"), ("RL", "fit_window_lost"),
+        ]  # fmt: skip
+
+
+def test_the_speed_window_and_turning_at_their_bounds() -> None:
+    """Drive 5 (one axle, turning up to a ratio of 0.5: exact in binary) with both
+    wheels' speeds set for 4 ticks 40 before an event starts: to 100 km/h and to 10
+    km/h (the window's ends: inside), to 60 and 36 km/h (|60 - 36| = 0.5 * 0.5 * 96
+    exactly: not turning), to 60 and 35 km/h (turning). The speed jumps empty the
+    reference for their 2h samples, no more; the gates in blocks as tick by tick."""
+    params = dataclasses.replace(
+        GATED, event=dataclasses.replace(GATED.event, turning_max_ratio=0.5)
+    )
+    est = Estimator(params)
+    t, values, times = _drive(est, 5, 7000, 0)
+    idx = est.store.index
+    values[:, idx["clutch_open"]] = 1.0
+    p = values[:, idx["pressure_FL"]]
+    starts = np.flatnonzero((p[1:] > 0.0) & (p[:-1] == 0.0)) + 1
+    bounds = [(100.0, 100.0), (10.0, 10.0), (60.0, 36.0), (60.0, 35.0)]
+    for s, (fl, fr) in zip(starts[:4], bounds, strict=True):
+        values[s + 10 : s + 14, idx["speed_FL"]] = fl
+        values[s + 10 : s + 14, idx["speed_FR"]] = fr
+    events = compare_blocks(params, (t, values, times), 6900, [int(starts[1]) + 12, 3000])
+    assert [e.reason for e in events if e.wheel == "FL"][:4] == [None, None, None, "turning"]

@@ -177,7 +177,10 @@ def recheck(module: str, only: list[str] | None = None) -> dict[str, object]:
     path = OUT / f"{module}.json"
     summary: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
     mutants = work / "mutants"
-    for test in TESTS[module]:  # the tests as they are now, into the run's copy
+    # the tests as they are now, into the run's copy, with the modules they import
+    # (conftest, another test file's helpers)
+    helpers = [str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("*.py")]
+    for test in {*TESTS[module], *helpers}:
         shutil.copy2(ROOT / test, mutants / test)
     shutil.copy2(ROOT / "tests" / "mutants" / "mutation.py", mutants / "tests" / "mutants")
     env = dict(os.environ, APEST_NO_SHRINK="1", APEST_SKIP_VM="1", PYTHONPATH=str(mutants))
