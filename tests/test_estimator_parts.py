@@ -301,8 +301,9 @@ def test_the_fits_after_a_lost_window_in_the_same_block() -> None:
 
 def test_the_history_in_blocks() -> None:
     """The event fit's raw history built in blocks as tick by tick: a vehicle without
-    torque, slope and accelerator inputs (no vehicle soft gate), a short history (5 s: a block's later rows push its
-    oldest out), FR's speed samples 1 ms after FL's (a row's time is the first wheel's),
+    torque, slope and accelerator inputs (no vehicle soft gate), a short history (5 s:
+    a block's later rows push its oldest out), FR's speed samples 1 ms after FL's (a
+    row's time is the first wheel's),
     blocks cut at repeated speed samples (a row kept once) or not at all. Drive 3's four
     fits are all accepted."""
     params = dataclasses.replace(
