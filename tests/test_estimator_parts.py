@@ -434,6 +434,8 @@ def test_a_fits_traceback_reads_no_source(monkeypatch: pytest.MonkeyPatch) -> No
 
 
 def test_restore_takes_each_known_wheels_state() -> None:
+    """Each configured wheel takes its own saved state, an unknown wheel's is ignored, and a
+    state no wheel could have is refused."""
     est = Estimator(PROFILES["thesis"])
     state = est.state_dict()
     assert set(state) == {"FL", "FR", "RL", "RR"}

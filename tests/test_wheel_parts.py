@@ -95,6 +95,7 @@ def test_cusum_finds_the_deviation_of_each_event() -> None:
 
 
 def test_cusum_without_a_deviation() -> None:
+    """CUSUM on an event whose wheel never slows: no alarm, ``no_deviation``."""
     rig = Rig(small_params(detector={"method": "cusum"}))
     rig.run(20, v=50.0, p=0.0)
     rig.run(30, p=0.3)
@@ -291,6 +292,8 @@ def test_a_short_reference_names_a_recent_gate(fresh: int, reason: str) -> None:
     ],
 )
 def test_restore_rejects_a_state_no_wheel_could_have(bad: dict[str, float]) -> None:
+    """A fractional or negative implausible count, or a last observation that is no
+    pressure (NaN, below 0, above 64 bar), is refused."""
     w = WheelEstimator("FL", SMALL)
     with pytest.raises(ValueError, match=r"^(implausible|last_observed) "):
         w.restore({"estimate": 0.4, "count": 0, "var": 0.0, **bad})
@@ -354,6 +357,8 @@ def test_resolve_observes_the_fit_with_the_lags_uncertainty() -> None:
 
 
 def test_resolve_without_a_lag_takes_the_fits_variance() -> None:
+    """Without a learned lag the observation's variance is the fit's own: the default
+    prior 0.1^2 + 0.002^2, the gain p / (p + 0.0004)."""
     w = WheelEstimator("FL", small_params(onset={"method": "fit"}, filter={"kind": "variance"}))
     assert "lag_s" not in w.state_dict()
     out: list[EventResult] = []
@@ -405,6 +410,8 @@ def test_a_pending_event_waits_for_the_fit() -> None:
 
 
 def test_an_empty_block_changes_nothing() -> None:
+    """:meth:`WheelEstimator.update_many` of no samples: an empty block, the wheel still
+    stale (it has had no fresh input)."""
     w = WheelEstimator("FL", SMALL)
     empty = np.zeros(0)
     codes = np.zeros(0, dtype=np.int64)
@@ -514,6 +521,7 @@ def test_a_flicker_across_blocks_stays_one_event() -> None:
 
 
 def test_going_stale_ends_the_event_at_that_time() -> None:
+    """Inputs going stale inside an event end it as ``stale_inputs`` at that time."""
     w = WheelEstimator("FL", SMALL)
     for k, (v, p, *_) in enumerate(_stream(40, [(20, 40)])):
         _feed(w, k, v, p)
