@@ -53,8 +53,20 @@ TESTS: dict[str, list[str]] = {
     "observer": ["tests/test_observer_contract.py", "tests/test_observer.py"],
     "dequantize": ["tests/test_dequantize.py"],
     "resample": ["tests/test_resample.py"],
-    "wheel": ["tests/test_wheel.py", "tests/test_estimator.py", "tests/test_tick_many.py"],
-    "estimator": ["tests/test_estimator.py", "tests/test_tick_many.py", "tests/test_fit_error.py"],
+    # tick_many's property (40 drives, 10 s) on a few fixed drives instead, and the fit's
+    # faults without the replays and the daemon of test_fit_error.py: a second or two
+    "wheel": [
+        "tests/test_wheel.py",
+        "tests/test_wheel_parts.py",
+        "tests/test_estimator.py",
+        "tests/test_tick_many_parts.py",
+        "tests/test_estimator_parts.py",
+    ],
+    "estimator": [
+        "tests/test_estimator.py",
+        "tests/test_tick_many_parts.py",
+        "tests/test_estimator_parts.py",
+    ],
     "recursive_filter": ["tests/test_recursive_filter.py"],
     "change_filter": ["tests/test_change_filter.py"],
     "onset_scores": ["tests/test_onset_scores.py", "tests/test_onset_fit.py"],
@@ -167,7 +179,10 @@ def recheck(module: str, only: list[str] | None = None) -> dict[str, object]:
     path = OUT / f"{module}.json"
     summary: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
     mutants = work / "mutants"
-    for test in TESTS[module]:  # the tests as they are now, into the run's copy
+    # the tests as they are now, into the run's copy, with the modules they import
+    # (conftest, another test file's helpers)
+    helpers = [str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("*.py")]
+    for test in {*TESTS[module], *helpers}:
         shutil.copy2(ROOT / test, mutants / test)
     shutil.copy2(ROOT / "tests" / "mutants" / "mutation.py", mutants / "tests" / "mutants")
     env = dict(os.environ, APEST_NO_SHRINK="1", APEST_SKIP_VM="1", PYTHONPATH=str(mutants))
