@@ -38,14 +38,6 @@ if os.environ.get("APEST_NO_SHRINK"):
     settings.load_profile("no_shrink")
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _layout_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """The DBC layout cache (apest/io/layout.py) in the run's own directory, not the
-    user's ~/.cache; the commands the tests start inherit it."""
-    if "APEST_CACHE_DIR" not in os.environ:
-        os.environ["APEST_CACHE_DIR"] = str(tmp_path_factory.mktemp("apest-cache"))
-
-
 # -- a hand-driven estimator rig for the event-logic tests ----------------------------
 
 #: quiet vehicle-level inputs: nothing pressed, nothing active, clutch open

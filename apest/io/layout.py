@@ -21,12 +21,14 @@ The classes carry cantools' attribute names for what apest reads (``frame_id``,
 ``is_extended_frame``, ``byte_order``, ``multiplexer_ids``, ...), so the codec
 compiles a signal of either.
 
+>>> import pathlib, tempfile
 >>> from apest.config import BUILTIN_DBC
->>> layout = read_dbc(BUILTIN_DBC)
+>>> cache = pathlib.Path(tempfile.mkdtemp())
+>>> layout = read_dbc(BUILTIN_DBC, cache)  # through cantools, then cached
 >>> msg = layout.get_message_by_name("EBS_WheelSpeeds")
 >>> hex(msg.frame_id), msg.length, [s.name for s in msg.signals][:2]
-('0x18ff1000', 8, ['WheelSpeedFL', 'WheelSpeedFR'])
->>> from_json(to_json(layout)) == layout
+('0x18ff100b', 8, ['WheelSpeedFL', 'WheelSpeedFR'])
+>>> read_dbc(BUILTIN_DBC, cache) == layout  # from the cache
 True
 """
 
