@@ -401,7 +401,7 @@ def role_label(store_name: str) -> str:
 class PlainField(NamedTuple):
     """A plain signal's constants (Intel, not multiplexed, an integer field), which
     :meth:`InputDecoder.decode_message` unpacks in its loop instead of calling
-    :meth:`CompiledSignal.decode`: the same arithmetic, a third less of the frame's
+    :meth:`CompiledSignal.decode`: the same arithmetic, about a quarter less of the frame's
     decode time (most signals of most DBCs are plain)."""
 
     slot: int  # the index in the signal store

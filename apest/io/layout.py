@@ -4,8 +4,8 @@ apest needs from a DBC only where each signal sits and what its numbers mean: th
 messages' ids, lengths and cycle times, each signal's bits, byte order, sign,
 scale, offset, range, unit, value table and multiplexers, and what the file says
 about itself (J1939 or not, the quirks cantools tolerated). Reading a DBC through
-cantools costs the daemon's start a fifth of its time to READY=1 and several MB
-for good (cantools' modules and its objects; docs/performance.md), so that layout
+cantools costs the daemon's start a tenth to a sixth of its time to READY=1 and
+about 3 MB for good (cantools' modules and its objects; docs/performance.md), so that layout
 is kept as JSON in a cache file named by the DBC's SHA-256, and a later start with
 the same file and apest version reads it back without importing cantools.
 
