@@ -132,6 +132,13 @@ if [ "$MODE" = uninstall ]; then
         fi
     done
     rmdir "$ROOT$CONF" 2>/dev/null || true
+    # the DBC layout cache (CacheDirectory=apest): only ever a shortcut, rebuilt at start
+    for d in /var/cache/private/apest /var/cache/apest; do
+        if [ -e "$ROOT$d" ] || [ -L "$ROOT$d" ]; then
+            rm -rf "$ROOT$d"
+            removed="$removed $d"
+        fi
+    done
     if [ -d "$ROOT/etc/systemd/system/apest.service.d" ]; then
         say "kept the drop-ins in /etc/systemd/system/apest.service.d (not install.sh's)"
     fi

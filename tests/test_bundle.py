@@ -330,6 +330,10 @@ def test_install_upgrade_refuse_a_damaged_copy_uninstall(
     state.parent.mkdir(parents=True)
     state.write_text('{"schema": 1}\n')
     (root / "var/lib/apest").symlink_to("private/apest")
+    cache = root / "var/cache/private/apest/dbc-0123.json"  # the DBC layout cache
+    cache.parent.mkdir(parents=True)
+    cache.write_text("{}")
+    (root / "var/cache/apest").symlink_to("private/apest")
     out = install(root, bundle)
     assert "apest.toml (kept)" in out and "apest.env (kept)" in out, out
     assert "learned state   /var/lib/apest (kept" in out
@@ -371,6 +375,8 @@ def test_install_upgrade_refuse_a_damaged_copy_uninstall(
     left = sorted(
         str(p.relative_to(root)) for p in root.rglob("*") if p.is_symlink() or not p.is_dir()
     )
+    # the layout cache goes: only a shortcut, rebuilt at the next start
+    assert "/var/cache/private/apest /var/cache/apest" in out, out
     assert left == ["etc/apest/apest.toml", "var/lib/apest", "var/lib/private/apest/state.json"]
     assert state.read_text() == '{"schema": 1}\n'
     # and again: nothing left to remove, still says where the state is
