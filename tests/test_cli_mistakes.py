@@ -484,12 +484,15 @@ def test_ctrl_c_ends_standard_input_and_the_replay_finishes(ws: Path, tmp_path: 
     import json
     import signal
 
+    from ctrl_c import default_sigint
+
     out = tmp_path / "r.json"
     proc = subprocess.Popen(
         [sys.executable, "-m", "apest", "replay", "-", "-q", "--json", str(out)],
         cwd=ws,
         stdin=subprocess.PIPE,
         stderr=subprocess.PIPE,
+        preexec_fn=default_sigint,  # as a terminal's foreground job has it
     )
     assert proc.stdin is not None and proc.stderr is not None
     lines = (ws / "drive.log").read_bytes().splitlines(keepends=True)

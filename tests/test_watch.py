@@ -189,6 +189,8 @@ def test_ctrl_c_stops_it_quietly(tmp_path: Path) -> None:
     import pty
     import select
 
+    from ctrl_c import default_sigint
+
     master, slave = pty.openpty()
     proc = subprocess.Popen(
         [sys.executable, "-m", "apest", "watch", "--interface", "virtual", "--channel", "x"],
@@ -196,6 +198,7 @@ def test_ctrl_c_stops_it_quietly(tmp_path: Path) -> None:
         stderr=subprocess.PIPE,
         cwd=tmp_path,
         env=dict(os.environ),
+        preexec_fn=default_sigint,  # as a terminal's foreground job has it
     )
     os.close(slave)
     seen = b""
