@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -36,6 +38,25 @@ if os.environ.get("APEST_NO_SHRINK"):
         "no_shrink", phases=(Phase.explicit, Phase.reuse, Phase.generate), database=None
     )
     settings.load_profile("no_shrink")
+
+
+_OWN_CACHE: list[str] = []
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The DBC layout cache (apest/io/layout.py) of a test run is its own directory, not
+    the user's ~/.cache: for the tests, the doctests in apest/ (this conftest is loaded
+    at the start when tests/ is among pytest's arguments, as in ``make test``) and the
+    commands they start, which inherit it."""
+    if "APEST_CACHE_DIR" not in os.environ:
+        _OWN_CACHE.append(tempfile.mkdtemp(prefix="apest-cache-"))
+        os.environ["APEST_CACHE_DIR"] = _OWN_CACHE[0]
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    for d in _OWN_CACHE:
+        shutil.rmtree(d, ignore_errors=True)
+        os.environ.pop("APEST_CACHE_DIR", None)
 
 
 # -- a hand-driven estimator rig for the event-logic tests ----------------------------
