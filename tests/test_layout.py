@@ -277,4 +277,4 @@ def test_a_warm_start_does_not_import_cantools(tmp_path: Path) -> None:
 def test_the_builtin_layout_is_the_builtin_dbc() -> None:
     """The module's own example, beyond its doctest: the cached read of apest.dbc in
     this run's cache equals a fresh parse."""
-    assert read_dbc(BUILTIN_DBC) == parse_dbc(BUILTIN_DBC)
+    assert read_dbc(BUILTIN_DBC, cache_dir()) == parse_dbc(BUILTIN_DBC)

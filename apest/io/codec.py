@@ -56,7 +56,7 @@ from typing import Any, NamedTuple
 from apest import logsetup
 from apest.config import BUILTIN_DBC, Config, ConfigError, unit_factor
 from apest.core.inputs import InputName
-from apest.io.layout import DbcLayout, LayoutError, read_dbc
+from apest.io.layout import DbcLayout, LayoutError, cache_dir, read_dbc
 
 NAN = math.nan
 INF = math.inf
@@ -344,7 +344,7 @@ class DbcFile:
 @functools.lru_cache(maxsize=32)
 def _load(path: str, _mtime_ns: int, _size: int) -> DbcFile:
     try:
-        return DbcFile(Path(path), read_dbc(path))
+        return DbcFile(Path(path), read_dbc(path, cache_dir()))
     except LayoutError as exc:
         raise ConfigError(str(exc)) from None
 

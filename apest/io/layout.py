@@ -311,21 +311,20 @@ def _write_cache(path: Path, digest: str, layout: DbcLayout) -> None:
         raise
 
 
-def read_dbc(path: str | Path, directory: Path | bool | None = True) -> DbcLayout:
-    """The DBC's layout: from the cache in ``directory`` (True: :func:`cache_dir`;
-    None or False: no cache) if it holds this file's, else through cantools (then
-    cached). Raises :class:`LayoutError` for a file that cannot be read."""
+def read_dbc(path: str | Path, directory: Path | None) -> DbcLayout:
+    """The DBC's layout: from the cache in ``directory`` (:func:`cache_dir`; None: no
+    cache) if it holds this file's, else through cantools (then cached). Raises
+    :class:`LayoutError` for a file that cannot be read."""
+    if directory is None:
+        return parse_dbc(path)
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
         raise LayoutError(f"DBC file not found: {path}") from None
     except OSError as exc:
         raise LayoutError(f"cannot load DBC {path}: {exc.strerror or exc}") from None
-    where = cache_dir() if directory is True else directory or None
-    if where is None:
-        return parse_dbc(path)
     digest = hashlib.sha256(data).hexdigest()
-    cached = where / f"dbc-{digest[:32]}.json"
+    cached = directory / f"dbc-{digest[:32]}.json"
     layout = _read_cache(cached, digest)
     if layout is None:
         layout = parse_dbc(path)
